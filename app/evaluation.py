@@ -93,10 +93,12 @@ def ablation_variants(base: EstimatorSettings) -> list[tuple[str, EstimatorSetti
 
     The thesis rows use its threshold stance test and no tilt drift removal; our rows start from
     the thesis's pitch/roll-corrected row without the magnetometer (which the defaults leave off:
-    indoors it made the heading worse) and add one change each. The last row is the defaults.
+    indoors it made the heading worse) and add one change each. Then the defaults, and the
+    defaults with an option they leave off (measured, not adopted).
     """
     thesis_stance = replace(base.stance, detector="threshold", max_airborne_s=0.0)
-    no_tilt = replace(base.zupt, tilt_correction=False)
+    unlevelled = replace(base.zupt, level_max_rise_m=0.0)
+    no_tilt = replace(unlevelled, tilt_correction=False)
     no_corr = replace(base.orientation, gravity_correction=False)
     raw_corr = replace(base.orientation, use_lowpass=False)
     lp_corr = replace(base.orientation, use_lowpass=True)
@@ -117,11 +119,15 @@ def ablation_variants(base: EstimatorSettings) -> list[tuple[str, EstimatorSetti
         ("  + pace-adaptive SHOE threshold",
          thesis.with_(orientation=raw_corr, stance=adaptive_shoe)),
         ("  + tilt drift removal per swing",
-         thesis.with_(orientation=raw_corr, stance=adaptive_shoe, zupt=base.zupt)),
+         thesis.with_(orientation=raw_corr, stance=adaptive_shoe, zupt=unlevelled)),
         ("  + missed-stance recovery",
+         thesis.with_(orientation=raw_corr, stance=recovering, zupt=unlevelled)),
+        ("  + level-floor constraint per stride",
          thesis.with_(orientation=raw_corr, stance=recovering, zupt=base.zupt)),
     ]  # fmt: skip
     rows.append(("defaults", base))
+    learning = replace(base.calibration, online_gyro_bias=True)
+    rows.append(("defaults + gyro bias learnt when still", base.with_(calibration=learning)))
     return rows
 
 

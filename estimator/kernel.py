@@ -26,7 +26,7 @@ from estimator.quaternion import (
 )
 from estimator.stance import ring_push, ring_resum, shoe_from_sums, threshold_statistic
 from estimator.types import FloatArray
-from estimator.zupt import correct_swing
+from estimator.zupt import correct_swing, level_swing
 
 # The output arrays, one row a final pose: t, position, velocity, orientation, std, stance,
 # heading, magnetometer used, stance statistic.
@@ -69,7 +69,13 @@ P_MAX_SPEED = 29
 P_MAX_AIR = 30
 P_RECOVER_GAMMA = 31
 P_RECOVER_RATE = 32
-N_PAR = 33
+P_BIAS_ONLINE = 33
+P_STILL_RATE = 34
+P_STILL_MIN = 35
+P_BIAS_MEMORY = 36
+P_LEVEL_MAX = 37
+P_STILL_SPREAD = 38
+N_PAR = 39
 
 # Indices into the scalar state ``sc``.
 S_T_PREV = 0
@@ -96,7 +102,11 @@ S_GYRO_PREV_SET = 20
 S_PD_HEAD = 21
 S_PD_N = 22
 S_SWINGS_RECOVERED = 23
-N_SC = 24
+S_STILL_T0 = 24
+S_BIAS_W = 25
+S_BIAS_UPDATES = 26
+S_LEVELLED = 27
+N_SC = 28
 
 
 @jit
@@ -153,6 +163,55 @@ def _adaptive_gamma(
     sc[S_ENV_LO] = min(lt, sc[S_ENV_LO] + decay * dt)
     gamma = math.exp(sc[S_ENV_LO] + mix * (sc[S_ENV_HI] - sc[S_ENV_LO]))
     return min(max(gamma, gamma_min), gamma_max)
+
+
+@jit
+def _learn_gyro_bias(
+    sc: FloatArray,
+    gb: FloatArray,
+    ring_sums: FloatArray,
+    w_raw: FloatArray,
+    raw: bool,
+    t: float,
+    dt: float,
+    par: FloatArray,
+) -> None:
+    """Learn the gyro bias wherever the foot is truly still, not only in the warm-up (ours).
+
+    A foot at rest turns by nothing, so there the gyro reads its bias (plus noise). "Truly
+    still": the stance test holds, the angular rate over its window is steady (its spread about
+    the window's mean below ``still_max_spread_radps``, a few times the gyro's noise) and near
+    the bias learnt so far (the mean's residual below ``still_max_rate_radps``), for at least
+    ``still_min_s`` on end (a walking stance rolls the foot; a brief pause of it is not rest).
+    The spread, not the residual, does the fine test: a poor warm-up bias must not lock the
+    learning out. Each still sample then moves the
+    bias towards its reading by Δt/w, w being the still time gathered so far, capped at
+    ``bias_memory_s``: a running mean over all still time, which forgets over that horizon as
+    the bias wanders with temperature. ``gb`` is the correction on top of the warm-up bias.
+    Causal, and in the state: a live stream learns exactly what an offline run learns.
+    """
+    count = sc[S_RING_COUNT]
+    if count < 2.0:
+        return
+    mx = ring_sums[5] / count
+    my = ring_sums[6] / count
+    mz = ring_sums[7] / count
+    mean2 = mx * mx + my * my + mz * mz
+    spread = math.sqrt(max(ring_sums[4] / count - mean2, 0.0))
+    if not (raw and spread < par[P_STILL_SPREAD] and math.sqrt(mean2) < par[P_STILL_RATE]):
+        sc[S_STILL_T0] = math.nan
+        return
+    if math.isnan(sc[S_STILL_T0]):
+        sc[S_STILL_T0] = t
+    if t - sc[S_STILL_T0] < par[P_STILL_MIN] or dt <= 0.0:
+        return
+    w = min(sc[S_BIAS_W] + dt, par[P_BIAS_MEMORY])
+    sc[S_BIAS_W] = w
+    k = dt / w
+    gb[0] += k * (w_raw[0] - gb[0])
+    gb[1] += k * (w_raw[1] - gb[1])
+    gb[2] += k * (w_raw[2] - gb[2])
+    sc[S_BIAS_UPDATES] += 1.0
 
 
 @jit
@@ -406,6 +465,7 @@ def process(
     p: FloatArray,
     v_seg: FloatArray,
     gyro_prev: FloatArray,
+    gb: FloatArray,
     a_prev: FloatArray,
     a_k1: FloatArray,
     kf_x: FloatArray,
@@ -454,17 +514,21 @@ def process(
     out = (o_t, o_p, o_v, o_q, o_std, o_st, o_head, o_mag, o_stat)
     zero3 = np.zeros(3)
     q0c = qconj(q0)
+    w_i = np.empty(3)  # this sample's angular rate less the learnt bias, rad/s
     for i in range(t_in.shape[0]):
         t = t_in[i]
         dt = 0.0 if math.isnan(sc[S_T_PREV]) else max(t - sc[S_T_PREV], 0.0)
         sc[S_T_PREV] = t
+        w_i[0] = gyr[i, 0] - gb[0]
+        w_i[1] = gyr[i, 1] - gb[1]
+        w_i[2] = gyr[i, 2] - gb[2]
 
         # Stance test (2.3.1) on a trailing window.
         pos = int(sc[S_RING_POS])
         if sc[S_RING_COUNT] >= ring_n:
             ring_push(ring_sums, ring_a[pos], ring_g[pos], -1.0)
         ring_a[pos] = acc[i]
-        ring_g[pos] = gyr[i]
+        ring_g[pos] = w_i
         ring_push(ring_sums, ring_a[pos], ring_g[pos], 1.0)
         sc[S_RING_POS] = (pos + 1) % ring_n
         sc[S_RING_COUNT] = min(sc[S_RING_COUNT] + 1, ring_n)
@@ -490,6 +554,9 @@ def process(
                 )
             raw = stat < gamma
 
+        if par[P_BIAS_ONLINE] > 0.5:
+            _learn_gyro_bias(sc, gb, ring_sums, gyr[i], raw, t, dt, par)
+
         # Orientation (Eq. 9–12), gains by gait phase.
         kp = par[P_KP_STANCE] if raw else par[P_KP_SWING]
         if par[P_GRAVITY_CORRECTION] < 0.5:
@@ -500,20 +567,20 @@ def process(
         # (trapezoid). The newest sample alone leads the attitude by half a sample, which at
         # 10 rad/s and 200 Hz leaks gravity into the swing's velocity (0.6 % of distance).
         if sc[S_GYRO_PREV_SET] < 0.5:
-            gyro_prev[:] = gyr[i]
+            gyro_prev[:] = w_i
             sc[S_GYRO_PREV_SET] = 1.0
-        wx = 0.5 * (gyro_prev[0] + gyr[i, 0])
-        wy = 0.5 * (gyro_prev[1] + gyr[i, 1])
-        wz = 0.5 * (gyro_prev[2] + gyr[i, 2])
+        wx = 0.5 * (gyro_prev[0] + w_i[0])
+        wy = 0.5 * (gyro_prev[1] + w_i[1])
+        wz = 0.5 * (gyro_prev[2] + w_i[2])
         # Second-order (coning) term of the rotation over the step for a rate varying linearly
         # across it: θ = ω̄ Δt + (Δt²/12) ω(t−1) × ω(t).
         c = dt / 12.0
-        wx += c * (gyro_prev[1] * gyr[i, 2] - gyro_prev[2] * gyr[i, 1])
-        wy += c * (gyro_prev[2] * gyr[i, 0] - gyro_prev[0] * gyr[i, 2])
-        wz += c * (gyro_prev[0] * gyr[i, 1] - gyro_prev[1] * gyr[i, 0])
-        gyro_prev[0] = gyr[i, 0]
-        gyro_prev[1] = gyr[i, 1]
-        gyro_prev[2] = gyr[i, 2]
+        wx += c * (gyro_prev[1] * w_i[2] - gyro_prev[2] * w_i[1])
+        wy += c * (gyro_prev[2] * w_i[0] - gyro_prev[0] * w_i[2])
+        wz += c * (gyro_prev[0] * w_i[1] - gyro_prev[1] * w_i[0])
+        gyro_prev[0] = w_i[0]
+        gyro_prev[1] = w_i[1]
+        gyro_prev[2] = w_i[2]
         orientation_step_inplace(q, wx, wy, wz, fb[i, 0], fb[i, 1], fb[i, 2], dt, kp)
 
         # Heading (Table 1): yaw of the foot frame (the sensor as it sat at warm-up), Eq. 24c.
@@ -656,7 +723,7 @@ def process(
         sw_mag[k] = 1.0 if mag_used else 0.0
         sw_stat[k] = stat
         sw_acc[k] = acc[i]
-        sw_rate[k] = math.sqrt(gyr[i, 0] ** 2 + gyr[i, 1] ** 2 + gyr[i, 2] ** 2)
+        sw_rate[k] = math.sqrt(w_i[0] ** 2 + w_i[1] ** 2 + w_i[2] ** 2)
         sc[S_N_SWING] = k + 1
         n_sw = k + 1
 
@@ -698,7 +765,12 @@ def process(
                 v_seg, a_k1, q, g, par[P_TILT_MAX],
             )  # fmt: skip
         # Close the swing at row j (k2): drift removal (Eq. 13b) and positions (Eq. 14).
+        start_at_rest = v_seg[0] == 0.0 and v_seg[1] == 0.0 and v_seg[2] == 0.0
         length = correct_swing(sw_t, sw_dt, sw_v, j + 1, sc[S_T_K1], p, v_seg, rest, tmp_v, tmp_p)
+        if rest and start_at_rest and par[P_LEVEL_MAX] > 0.0:
+            dz = level_swing(sw_t, tmp_v, tmp_p, j + 1, sc[S_T_K1], p[2], par[P_LEVEL_MAX])
+            if dz != 0.0:
+                sc[S_LEVELLED] += 1.0
         d0 = sc[S_DIST]
         for r in range(j + 1):
             step = math.hypot(

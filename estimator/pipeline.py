@@ -34,7 +34,7 @@ from estimator.zupt import correct_swing
 MAG_FRESH_S = 0.1  # a magnetometer sample older than this is not used for heading, s
 
 _STATE_ARRAYS = (
-    "sc", "q", "q0", "v_hat", "p", "v_seg", "gyro_prev", "a_prev", "a_k1", "kf_x", "kf_P",
+    "sc", "q", "q0", "v_hat", "p", "v_seg", "gyro_prev", "gb", "a_prev", "a_k1", "kf_x", "kf_P",
     "ring_a", "ring_g", "ring_sums",
     "sw_t", "sw_dt", "sw_v", "sw_q", "sw_head", "sw_mag", "sw_stat", "sw_acc", "sw_rate",
     "pd_t", "pd_dt", "pd_q", "pd_acc", "pd_head", "pd_mag", "pd_stat",
@@ -77,6 +77,12 @@ def _params(s: EstimatorSettings, ring: int) -> FloatArray:
     shoe = s.stance.detector == "shoe"
     par[K.P_RECOVER_GAMMA] = s.stance.recover_gamma if shoe else math.inf
     par[K.P_RECOVER_RATE] = s.stance.recover_max_rate_radps
+    par[K.P_BIAS_ONLINE] = float(s.calibration.online_gyro_bias and s.calibration.gyro_bias)
+    par[K.P_STILL_RATE] = s.calibration.still_max_rate_radps
+    par[K.P_STILL_SPREAD] = s.calibration.still_max_spread_radps
+    par[K.P_STILL_MIN] = s.calibration.still_min_s
+    par[K.P_BIAS_MEMORY] = s.calibration.bias_memory_s
+    par[K.P_LEVEL_MAX] = s.zupt.level_max_rise_m if s.zupt.enabled else 0.0
     return par
 
 
@@ -233,6 +239,13 @@ class Estimator:
                 swings_forced=float(sc[K.S_SWINGS_FORCED]),
                 swings_recovered=float(sc[K.S_SWINGS_RECOVERED]),
                 mag_updates=float(sc[K.S_MAG_UPDATES]),
+                gyro_bias_learnt_radps=float(np.linalg.norm(self._arrays["gb"])),
+                **{
+                    f"gyro_bias_{axis}_radps": float(c.gyro_bias_radps[k] + self._arrays["gb"][k])
+                    for k, axis in enumerate("xyz")
+                },
+                gyro_bias_updates=float(sc[K.S_BIAS_UPDATES]),
+                swings_levelled=float(sc[K.S_LEVELLED]),
                 distance_m=float(sc[K.S_DIST]),
             )
         return d
@@ -331,6 +344,9 @@ class Estimator:
         sc[K.S_T_K1] = block.t_s[0]
         sc[K.S_MAG_NORM_REF] = cal.mag_norm_ut
         sc[K.S_MAG_DIP_REF] = cal.mag_dip_rad
+        sc[K.S_STILL_T0] = np.nan
+        # The warm-up's bias counts as this much still time in the running mean.
+        sc[K.S_BIAS_W] = s.calibration.still_window_s if cal.stationary else 0.0
         self._arrays = {
             "sc": sc,
             "q": cal.q0.copy(),
@@ -339,13 +355,14 @@ class Estimator:
             "p": np.zeros(3),
             "v_seg": np.zeros(3),
             "gyro_prev": np.zeros(3),
+            "gb": np.zeros(3),
             "a_prev": np.zeros(3),
             "a_k1": np.zeros(3),
             "kf_x": np.zeros(2),
             "kf_P": np.diag([1e-4, 1e-6]),
             "ring_a": np.zeros((ring, 3)),
             "ring_g": np.zeros((ring, 3)),
-            "ring_sums": np.zeros(5),
+            "ring_sums": np.zeros(8),
             "sw_t": np.zeros(cap),
             "sw_dt": np.zeros(cap),
             "sw_v": np.zeros((cap, 3)),
@@ -414,8 +431,8 @@ class Estimator:
         tmp_p = np.empty((cap, 3))
         k = K.process(
             np.ascontiguousarray(s.t_s), acc, gyr, acc_lp, mag_lp, mag_fresh, self._par,
-            a["sc"], a["q"], a["q0"], a["v_hat"], a["p"], a["v_seg"], a["gyro_prev"], a["a_prev"],
-            a["a_k1"], a["kf_x"], a["kf_P"],
+            a["sc"], a["q"], a["q0"], a["v_hat"], a["p"], a["v_seg"], a["gyro_prev"], a["gb"],
+            a["a_prev"], a["a_k1"], a["kf_x"], a["kf_P"],
             a["ring_a"], a["ring_g"], a["ring_sums"], a["sw_t"], a["sw_dt"], a["sw_v"], a["sw_q"],
             a["sw_head"],
             a["sw_mag"], a["sw_stat"], a["sw_acc"], a["sw_rate"],

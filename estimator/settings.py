@@ -29,6 +29,26 @@ class CalibrationSettings:
     """Rescale the accelerometer so that it reads 1 g at rest (cheap sensors read 0.97 g)."""
     gyro_bias: bool = True
     """Subtract the warm-up mean of the gyroscope."""
+    online_gyro_bias: bool = False
+    """Go on learning the gyro bias wherever the foot is truly still (see
+    ``kernel._learn_gyro_bias``): a warm-up of 1.5 s is short, and people fidget in it.
+    Off by default: on the shared logs it helps short_walk (0.162 → 0.123 m) and
+    SensorConnectData_34/35 a little but hurts long_walk (0.265 → 0.47 m), SensorConnectData_31
+    (0.61 → 0.85 %) and _33 (0.37 → 2.1 %): a standing foot sways slowly and steadily, which no
+    test on the rate alone tells from a bias (see the ablation row)."""
+    still_max_rate_radps: float = 0.05
+    """Truly still: the mean angular rate over the stance test's window, less the bias learnt so
+    far, below this, rad/s (3 °/s, the threshold of x-io Fusion's gyroscope offset correction;
+    a walking stance rolls the foot at 0.2–0.7 rad/s)."""
+    still_max_spread_radps: float = 0.02
+    """... and steady: rms of the rate about its window mean below this, rad/s (about three
+    times the gyro noise of the shared logs, 2–7 mrad/s an axis)."""
+    still_min_s: float = 0.5
+    """... held for at least this long before its samples count, s (a walking stance's flat-foot
+    phase is shorter, so steps do not feed the bias with the foot's roll)."""
+    bias_memory_s: float = 60.0
+    """The learnt bias is the mean over the still time gathered, up to this horizon, s (gyro
+    bias wanders with temperature over minutes)."""
 
 
 @dataclass(frozen=True)
@@ -120,6 +140,11 @@ class ZuptSettings:
     """Spread the tilt error seen at each new stance back over the swing (ours; see kernel)."""
     tilt_correction_max_rad: float = 0.2
     """A larger apparent tilt error is not a drift but a bad stance: leave the swing as it is."""
+    level_max_rise_m: float = 0.05
+    """Level-floor constraint (see ``zupt.level_swing``): a stride from rest to rest that rises
+    or falls by less than this is taken as level and its height change removed; 0 turns it off,
+    m. A tilt error the accelerometer's bias hides climbs 1–5 cm a stride on the shared logs; a
+    stair stride rises two risers (≥ 20 cm), a 1:20 ramp 7 cm over a 1.4 m stride."""
     drift_fraction: float = 0.01
     """Position uncertainty grows by this fraction of the distance walked (1-sigma)."""
     initial_std_m: float = 0.05

@@ -69,12 +69,17 @@ def shoe_statistic(
 
 @jit
 def ring_push(sums: FloatArray, a: FloatArray, w: FloatArray, sign: float) -> None:
-    """Add (sign +1) or remove (−1) one sample from the window sums [Σa (3), Σ|a|², Σ|ω|²]."""
+    """Add (sign +1) or remove (−1) one sample from the window sums
+    [Σa (3), Σ|a|², Σ|ω|², Σω (3)] (``sums`` has 8 entries; the last three give the window's
+    mean rate, for the still test of the gyro-bias learning)."""
     sums[0] += sign * a[0]
     sums[1] += sign * a[1]
     sums[2] += sign * a[2]
     sums[3] += sign * (a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
     sums[4] += sign * (w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+    sums[5] += sign * w[0]
+    sums[6] += sign * w[1]
+    sums[7] += sign * w[2]
 
 
 @jit

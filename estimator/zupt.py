@@ -62,6 +62,37 @@ def correct_swing(
     return length
 
 
+@jit
+def level_swing(
+    t_s: FloatArray,
+    v_out: FloatArray,
+    p_out: FloatArray,
+    n: int,
+    t_k1: float,
+    z_start_m: float,
+    max_rise_m: float,
+) -> float:
+    """Level-floor constraint on a corrected swing from rest to rest (ours); returns the height
+    removed, m (0 when the swing rose or fell by ``max_rise_m`` or more: a stair, a ramp).
+
+    A tilt error ε about the walking direction's normal, which the accelerometer cannot tell from
+    its own bias at rest (10 mg ≈ 0.01 rad), leaks ε·a_forward into the vertical and climbs or
+    sinks every stride by ε·L, 1–5 cm on the shared logs. Indoors a stride of that little rise is
+    level; a stair stride climbs two risers (≥ 20 cm) and a ramp of 1:20–1:12 7–12 cm. The rise
+    Δz is taken out with the velocity shape 6Δz τ(1−τ)/T (τ = (t − t_k1)/T), which keeps the
+    velocity zero at both rests (Eq. 13b's end condition) and leaves the horizontal untouched.
+    """
+    span = t_s[n - 1] - t_k1
+    dz = float(p_out[n - 1, 2] - z_start_m)
+    if not (span > 0.0 and abs(dz) < max_rise_m):
+        return 0.0
+    for i in range(n):
+        tau = (t_s[i] - t_k1) / span
+        p_out[i, 2] -= dz * tau * tau * (3.0 - 2.0 * tau)
+        v_out[i, 2] -= dz * 6.0 * tau * (1.0 - tau) / span
+    return dz
+
+
 def zupt_batch(
     t_s: FloatArray, accel_floor_mps2: FloatArray, t_k1: float
 ) -> tuple[FloatArray, FloatArray]:

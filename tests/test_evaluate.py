@@ -35,7 +35,7 @@ def _final_percent(name: str) -> float:
     return r.final_error_percent
 
 
-@pytest.mark.xfail(strict=True, reason="loop closure 0.237 m on short_walk, bar 0.082 m")
+@pytest.mark.xfail(strict=True, reason="loop closure 0.162 m on short_walk, bar 0.082 m")
 def test_short_walk_loop_closure() -> None:
     assert _loop("short_walk") <= 0.082
 

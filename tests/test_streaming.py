@@ -62,8 +62,14 @@ def _lookback() -> EstimatorSettings:
     return s.with_(stance=replace(s.stance, swing_lookback_s=0.05))
 
 
+def _bias_learning() -> EstimatorSettings:
+    s = _base()
+    return s.with_(calibration=replace(s.calibration, online_gyro_bias=True))
+
+
 VARIANTS: dict[str, Callable[[], EstimatorSettings]] = {
     "defaults": _base,
+    "gyro-bias-learning": _bias_learning,
     "swing-lookback": _lookback,
     "heading+threshold": _heading_threshold,
     "no-zupt": _no_zupt,
@@ -160,7 +166,9 @@ def test_push_in_any_chunks_equals_one_run(
 
 @CHUNKINGS
 @given(data=st.data())
-@pytest.mark.parametrize("variant", ["defaults", "heading+threshold", "swing-lookback"])
+@pytest.mark.parametrize(
+    "variant", ["defaults", "heading+threshold", "swing-lookback", "gyro-bias-learning"]
+)
 def test_snapshot_restore_mid_stream_continues_identically(
     recording: Samples, variant: str, data: st.DataObject
 ) -> None:
