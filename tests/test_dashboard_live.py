@@ -28,6 +28,7 @@ from tests.dashboard_support import (
 )
 
 SUBPROTOCOL = "viser-v1.1.1"
+MATCH_BUTTON = "DTW matches of the estimator"
 
 
 @pytest.fixture(scope="module")
@@ -36,8 +37,8 @@ def env(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Server, Dash
     s.start()
     try:
         world = make_dash_world(s)
-        _survey_maps(s)  # maps of the first edges of R1 (and one it does not reach in 12 s)
-        stream(s, world, 12.0, float("inf"))  # a past session, for the replay
+        _survey_maps(s)  # maps of the first edges of R1
+        stream(s, world, 30.0, float("inf"))  # a past session, for the replay
         yield s, world
     finally:
         s.stop()
@@ -194,22 +195,27 @@ def test_replay_a_past_session_to_its_end(env: tuple[Server, DashWorld], browser
     text = page.inner_text("body")
     m = re.search(r"t = ([\d.]+) s of ([\d.]+) s", text)
     assert m and m.group(1) == m.group(2), text
-    # The session's DTW match costs, recomputed from its stored samples against the edge maps:
-    # what the page shows is what web.matchcost computes from the database for that session.
+    # The session's DTW matches: what the page shows must be the fused estimator's own match
+    # records, pushed batch by batch here (not through web.matchcost) with each edge map.
     # (Whether the matches are right is the estimator's business: see docs/dashboard.md.)
-    page.get_by_role("button", name="DTW match costs (recomputed)").click()
+    page.get_by_role("button", name=MATCH_BUTTON).click()
+    text = _wait(page, r"matching steps against", 180)
     m = re.search(r"(\d+) matching steps against (\d+) edge maps \(best edge each step\): "
-                  r"(\d+) accepted", _wait(page, r"matching steps against", 120))  # fmt: skip
-    assert m, page.inner_text("body")
-    rep = _recomputed(server, int(sid.group(1)))
-    best = rep.best_per_step()
-    print(f"replay match costs: {m.group(0)}; costs {[round(r.mean_cost, 2) for r in best]}")
+                  r"(\d+) accepted", text)  # fmt: skip
+    assert m, text
+    oracle = _estimator_matches(server, int(sid.group(1)))
+    best = _best_per_step(oracle)
+    print(f"replay matches: {m.group(0)}; costs {[round(r[2], 3) for r in best]}")
     assert (int(m.group(1)), int(m.group(2)), int(m.group(3))) == (
-        len(best), 3, sum(r.accepted for r in best))  # fmt: skip
-    assert len(best) >= 5  # 12 s of walking: matches every 0.5 m after the first 4 m
+        len(best), 3, sum(r[4] for r in best))  # fmt: skip
+    assert len(best) >= 5  # 30 s of walking: a match a metre or so after the first 8 m
+    shown = re.findall(r"([\d.]+)\s+#(\d+)\s+([\d.]+)\s+([\d.]+)\s+(\S[^\n]*)", text.split(
+        "Latest matches:", 1)[1])  # fmt: skip
+    want = [(f"{t:.1f}", str(e), f"{c:.3f}", f"{q:.2f}") for t, e, c, q, _, _ in best[-6:]]
+    assert [row[:4] for row in shown] == want, (shown, want)
     page.get_by_text("DTW match cost of the session").wait_for(timeout=20_000)
     time.sleep(1.0)
-    shot(page, "caregiver-replay", panel_at="DTW match costs (recomputed)")
+    shot(page, "caregiver-replay", panel_at=MATCH_BUTTON)
     page.context.close()
 
 
@@ -223,15 +229,57 @@ def _wait(page: Any, pattern: str, timeout_s: float) -> str:
     raise AssertionError(f"{pattern!r} never appeared: {page.inner_text('body')}")
 
 
-def _recomputed(server: Server, session_id: int) -> Any:
-    from maps import repository as repo
-    from tests.dashboard_support import db_session
-    from web.matchcost import recompute_matches
+def _estimator_matches(server: Server, session_id: int) -> list[tuple[Any, ...]]:
+    """Every match the fused estimator records on the session's stored batches, pushed one by
+    one with each edge map of its floor (B only, start unknown): (t from the session's first
+    sample of the batch that made it, edge id, mean cost, confidence, accepted, reason)."""
+    import dataclasses
 
+    import numpy as np
+
+    from estimator.fusion import FusedEstimator
+    from estimator.magmap import MagneticMap
+    from estimator.types import Samples
+    from maps import repository as repo
+    from maps.arrays import unpack_arrays
+    from tests.dashboard_support import db_session
+
+    out = []
     with db_session(server.database_url) as db:
-        floor_id = repo.get_session(db, session_id).floor_id
-        assert floor_id is not None
-        return recompute_matches(db, session_id, floor_id)
+        s = repo.get_session(db, session_id)
+        assert s.floor_id is not None
+        f = repo.get_floor(db, s.floor_id)
+        maps = {}
+        for e in repo.list_edges(db, f.building_id, floor_id=f.id):
+            if repo.list_map_versions(db, e.id):
+                row = repo.get_map_version(db, e.id)
+                maps[e.id] = MagneticMap.from_arrays(repo.map_arrays(row))
+        batches = []
+        for c in repo.list_raw_chunks(db, session_id, after_seq=-1, limit=10**9):
+            a = unpack_arrays(c.data)
+            batches.append(Samples(a["t_s"], a["accel_mps2"], a["gyro_radps"], a.get("mag_ut"),
+                                   a.get("mts_ut")))  # fmt: skip
+    t0 = float(batches[0].t_s[0])
+    for edge_id, mm in sorted(maps.items()):
+        mm = dataclasses.replace(mm, g5_ut_per_m=np.full_like(mm.g5_ut_per_m, np.nan))
+        fe = FusedEstimator(None, mm)
+        for b in batches:
+            n0 = len(fe.matches)
+            fe.push(b)
+            out += [(float(b.t_s[-1]) - t0, edge_id, x.mean_cost, x.confidence, x.accepted,
+                     x.reason) for x in fe.matches[n0:]]  # fmt: skip
+    assert len(maps) == 3
+    return out
+
+
+def _best_per_step(rows: list[tuple[Any, ...]]) -> list[tuple[Any, ...]]:
+    """Per batch time, the accepted match if any, else the lowest cost."""
+    by_t: dict[float, tuple[Any, ...]] = {}
+    for r in rows:
+        cur = by_t.get(r[0])
+        if cur is None or (r[4], -r[2]) > (cur[4], -cur[2]):
+            by_t[r[0]] = r
+    return [by_t[t] for t in sorted(by_t)]
 
 
 def _choose(page: Any, label: str, option: Any) -> None:

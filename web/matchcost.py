@@ -1,17 +1,16 @@
-"""The match cost of a session's DTW matches, recomputed from what is stored (for replay).
+"""The DTW matches the fused estimator makes on a past session (for replay): its own decisions.
 
-The live hub runs the IMU estimator (``estimator.Estimator``) and publishes poses only: neither
-the bus nor the database holds match diagnostics yet (docs/dashboard.md says what the hub should
-publish). So for a past session the matches are recomputed here: the stored raw samples go
-through :class:`estimator.fusion.FusedEstimator` without a map (as a survey does), which gives
-per MTS sample the distance walked and the levelled B; its heading-free features (|B_h|, B_z:
-no heading, no start needed) are fed to one :class:`estimator.matcher.MapMatcher` per edge of
-the floor that has a map (its current version, B only), with the fused estimator's own matcher
-settings. B only, as the simulated suite matches (``app.sim_suite.route_map``,
-``with_tensor=False``): with G's invariants the costs were ~2–5 on every edge of a calibrated
-simulated walk (G at w = 1 cm is dominated by the BMC050's noise). Every attempt is kept
-(diagnostics as data): its time, edge, mean cost per sample (Eq. 19–21, channel-normalised: 1 is "as
-different as two random places"), confidence and whether it was accepted.
+The live hub runs the IMU estimator (``estimator.Estimator``): no match is made while a session
+streams, so neither the bus nor the database holds match diagnostics. For a past session the
+fused estimator itself (:class:`estimator.fusion.FusedEstimator`, default settings, start
+unknown) is run here on the session's stored raw batches, one batch at a time as they arrived,
+once per edge of the floor that has a map (its current version, B only as the simulated suite
+matches: ``app.sim_suite.route_map``, ``with_tensor=False``). Nothing is matched here: every row
+is one of the estimator's own match records (``FusedEstimator.matches``: cost, confidence,
+accepted, reason, search), stamped with the device time of the batch whose push made it (when
+the estimator decided), and what the fusion then did with it, from the change of its counters
+(``diagnostics()``) over that push: ``fused``, ``gated`` (refused by the innovation gate),
+``placing`` (an unknown start being fitted) or ``refused`` (by the matcher).
 """
 
 from __future__ import annotations
@@ -24,16 +23,16 @@ import numpy as np
 
 from estimator.fusion import FusedEstimator, FusionSettings
 from estimator.magmap import MagneticMap
-from estimator.matcher import MapMatcher
-from estimator.mts import heading_free_features
 from maps import repository as repo
+from maps.arrays import unpack_arrays
 from maps.errors import NotFoundError
 
 
 @dataclass(frozen=True)
 class MatchRow:
-    """One match attempt: session time s (from its first sample), walked distance m, the edge
-    and the matched arc length s_m / floor position on it, cost, confidence, accepted."""
+    """One match attempt of the estimator: session time s (from the session's first sample) of
+    the batch that made it, the estimator's walked distance m, the edge whose map it ran with,
+    the matched arc length s_m / floor position on it, and the match's own figures."""
 
     t_s: float
     distance_m: float
@@ -44,6 +43,8 @@ class MatchRow:
     confidence: float
     accepted: bool
     reason: str
+    search: str = ""
+    outcome: str = ""  # fused, gated, placing, accepted (several in one push), refused
 
 
 @dataclass(frozen=True)
@@ -52,10 +53,12 @@ class MatchReport:
     edges_with_maps: list[int]
     max_mean_cost: float
     t0_s: float
+    diagnostics: dict[int, dict[str, float]] = dataclasses.field(default_factory=dict)
+    """Per edge: the fused estimator's ``diagnostics()`` at the session's end."""
 
     def best_per_step(self) -> list[MatchRow]:
-        """At each matching step (one per ``match_every_m``), the lowest-cost attempt over the
-        edges — accepted ones first."""
+        """At each batch that made matches, the lowest-cost attempt over the edges — accepted
+        ones first."""
         by_t: dict[float, MatchRow] = {}
         for r in self.rows:
             cur = by_t.get(r.t_s)
@@ -77,34 +80,60 @@ def floor_maps(db: Any, floor_id: int) -> dict[int, MagneticMap]:
     return out
 
 
-def recompute_matches(db: Any, session_id: int, floor_id: int,
-                      settings: FusionSettings | None = None) -> MatchReport:  # fmt: skip
-    from web.survey_rec import session_samples
+def b_only(mm: MagneticMap) -> MagneticMap:
+    """The map without its tensor (G at w = 1 cm is dominated by the BMC050's noise)."""
+    return dataclasses.replace(mm, g5_ut_per_m=np.full_like(mm.g5_ut_per_m, np.nan))
 
-    st = settings or FusionSettings()
-    mst = dataclasses.replace(st.matcher, features="heading_free")
-    maps = floor_maps(db, floor_id)
-    samples = session_samples(db, session_id)
-    t0 = float(samples.t_s[0]) if len(samples) else 0.0
-    if not maps or len(samples) == 0:
-        return MatchReport([], sorted(maps), mst.max_mean_cost, t0)
-    fe = FusedEstimator(st, None)  # no map: per MTS sample (t, distance, B, G, q), levelled
-    fe.run(samples)
-    if not fe.field_log:
-        return MatchReport([], sorted(maps), mst.max_mean_cost, t0)
-    t = np.array([r[0] for r in fe.field_log])
-    d = np.array([r[1] for r in fe.field_log])
-    B = np.array([r[2] for r in fe.field_log])
-    feats = heading_free_features(B, None)
-    rows = []
-    for edge_id, mm in sorted(maps.items()):
-        b_only = dataclasses.replace(mm, g5_ut_per_m=np.full_like(mm.g5_ut_per_m, np.nan))
-        matcher = MapMatcher(mst, b_only)
-        for i in range(len(t)):
-            m = matcher.update(float(d[i]), feats[i])
-            if m is None:
-                continue
-            rows.append(MatchRow(float(t[i]) - t0, m.distance_m, edge_id, m.s_m,
+
+def session_batches(db: Any, session_id: int) -> list[Any]:
+    """The session's stored raw batches as ``Samples``, in sequence order (as they arrived)."""
+    from web.survey_rec import samples_of
+
+    out: list[Any] = []
+    after = -1
+    while True:
+        chunks = repo.list_raw_chunks(db, session_id, after_seq=after)
+        if not chunks:
+            return out
+        out += [samples_of(unpack_arrays(c.data)) for c in chunks]
+        after = chunks[-1].seq
+
+
+def estimator_matches(fe: FusedEstimator, batches: list[Any], t0_s: float,
+                      edge_id: int) -> list[MatchRow]:  # fmt: skip
+    """Push ``batches`` into ``fe`` one by one; every match record it makes, as a row."""
+    rows: list[MatchRow] = []
+    for b in batches:
+        n0, c0 = len(fe.matches), fe.diagnostics()
+        fe.push(b)
+        new, c1 = fe.matches[n0:], fe.diagnostics()
+        fused, gated = c1["fused"] - c0["fused"], c1["gated"] - c0["gated"]
+        n_acc = sum(m.accepted for m in new)
+        for m in new:
+            if not m.accepted:
+                outcome = "refused"
+            elif fused == n_acc or gated == n_acc or fused + gated == 0:
+                outcome = "fused" if fused else "gated" if gated else "placing"
+            else:  # several accepted in one push, some fused and some gated: which is unknown
+                outcome = "accepted"
+            rows.append(MatchRow(float(b.t_s[-1]) - t0_s, m.distance_m, edge_id, m.s_m,
                                  (float(m.xy_m[0]), float(m.xy_m[1])), m.mean_cost,
-                                 m.confidence, m.accepted, m.reason))  # fmt: skip
-    return MatchReport(rows, sorted(maps), mst.max_mean_cost, t0)
+                                 m.confidence, m.accepted, m.reason, m.search,
+                                 outcome))  # fmt: skip
+    return rows
+
+
+def session_matches(db: Any, session_id: int, floor_id: int,
+                    settings: FusionSettings | None = None) -> MatchReport:  # fmt: skip
+    """The fused estimator's matches on a stored session, once per edge map of the floor."""
+    st = settings or FusionSettings()
+    maps = floor_maps(db, floor_id)
+    batches = session_batches(db, session_id)
+    t0 = float(batches[0].t_s[0]) if batches else 0.0
+    rows: list[MatchRow] = []
+    diags: dict[int, dict[str, float]] = {}
+    for edge_id, mm in sorted(maps.items()):
+        fe = FusedEstimator(st, b_only(mm))  # start unknown: heading-free, global search
+        rows += estimator_matches(fe, batches, t0, edge_id)
+        diags[edge_id] = fe.diagnostics()
+    return MatchReport(rows, sorted(maps), st.matcher.max_mean_cost, t0, diags)

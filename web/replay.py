@@ -21,6 +21,8 @@ if TYPE_CHECKING:
 NONE = "(choose a past session)"
 SPEEDS = {"1×": 1.0, "4×": 4.0, "16×": 16.0, "64×": 64.0}
 MAX_POINTS = 4000
+MATCH_BUTTON = "DTW matches of the estimator"
+RECENT_MATCHES = 6  # rows of the table of the latest matches
 
 
 class Replay:
@@ -43,7 +45,7 @@ class Replay:
                                            initial_value=0.0, disabled=True)  # fmt: skip
             self.gui_status = gui.add_markdown("Replay: _no session chosen_")
             self.gui_plot: Any = None
-            self.gui_match = gui.add_button("DTW match costs (recomputed)", disabled=True)
+            self.gui_match = gui.add_button(MATCH_BUTTON, disabled=True)
             self.gui_match_md = gui.add_markdown("")
             self.gui_match_plot: Any = None
         self.session_id: int | None = None
@@ -138,15 +140,15 @@ class Replay:
             scales={"x": viser.uplot.Scale(time=False, auto=True)})  # fmt: skip
 
     def _match_costs(self) -> None:
-        """The session's DTW matches against the floor's edge maps, recomputed from its stored
-        samples (web/matchcost.py: the live hub does not publish match diagnostics yet)."""
-        from web.matchcost import recompute_matches
+        """The fused estimator's own DTW matches on the session (web/matchcost.py: run on its
+        stored batches against each edge map of the floor; the live hub makes none)."""
+        from web.matchcost import session_matches
 
         sid = self.session_id
         if sid is None:
             return
         self.gui_match.disabled = True
-        self.gui_match_md.content = f"Matching session #{sid} against the floor's edge maps …"
+        self.gui_match_md.content = f"Running the estimator on session #{sid} with the edge maps …"
         try:
             with self.view.d.session_factory() as db:
                 row = repo.find_session(db, sid)
@@ -154,26 +156,16 @@ class Replay:
                 if floor_id is None:
                     self.gui_match_md.content = "This session has no floor: nothing to match."
                     return
-                rep = recompute_matches(db, sid, floor_id)
+                rep = session_matches(db, sid, floor_id)
         finally:
             self.gui_match.disabled = False
         if not rep.edges_with_maps:
             self.gui_match_md.content = "No edge on this floor has a magnetic map yet."
             return
+        self.gui_match_md.content = match_summary(rep)
         best = rep.best_per_step()
         if len(best) < 2:
-            self.gui_match_md.content = (f"{len(best)} matching step(s): the session is too "
-                                         "short to match (4 m of walking at least).")  # fmt: skip
             return
-        ok = [r for r in best if r.accepted]
-        edges = sorted({r.edge_id for r in ok})
-        self.gui_match_md.content = (
-            f"**{len(best)}** matching steps against {len(rep.edges_with_maps)} edge maps "
-            f"(best edge each step): **{len(ok)}** accepted"
-            + (f" (edges {', '.join(f'#{e}' for e in edges)})" if edges else "")
-            + f"; refused above a mean cost of {rep.max_mean_cost:g} or when ambiguous. "
-            "Recomputed from the stored samples (heading-free B features)."
-        )
         t = np.array([r.t_s for r in best])
         cost = np.array([r.mean_cost for r in best])
         acc = np.array([1.0 if r.accepted else 0.0 for r in best])
@@ -232,3 +224,25 @@ class Replay:
 
     def stop(self) -> None:
         self.playing = False
+
+
+def match_summary(rep: Any) -> str:
+    """The panel's text for a :class:`web.matchcost.MatchReport`: the counts, and a table of the
+    latest matches with the estimator's own figures (what the plot draws, readable)."""
+    best = rep.best_per_step()
+    if len(best) < 2:
+        return (f"{len(best)} matching step(s): the session is too short to match "
+                "(8 m of walking at least).")  # fmt: skip
+    ok = [r for r in best if r.accepted]
+    edges = sorted({r.edge_id for r in ok})
+    head = (f"**{len(best)}** matching steps against {len(rep.edges_with_maps)} edge maps "
+            f"(best edge each step): **{len(ok)}** accepted"
+            + (f" (edges {', '.join(f'#{e}' for e in edges)})" if edges else "")
+            + f"; the matcher refuses above a mean cost of {rep.max_mean_cost:g} or when "
+            "ambiguous. The fused estimator's own matches on the stored batches.")  # fmt: skip
+    rows = ["| t (s) | edge | cost | confidence | outcome |", "|---|---|---|---|---|"]
+    for r in best[-RECENT_MATCHES:]:
+        why = r.outcome if r.accepted else "refused: " + (r.reason.split(":")[0] or "?")
+        rows.append(f"| {r.t_s:.1f} | #{r.edge_id} | {r.mean_cost:.3f} | {r.confidence:.2f} "
+                    f"| {why} |")  # fmt: skip
+    return head + "\n\nLatest matches:\n\n" + "\n".join(rows)

@@ -45,15 +45,18 @@ def session_samples(db: Any, session_id: int) -> Samples:
         chunks = repo.list_raw_chunks(db, session_id, after_seq=after)
         if not chunks:
             break
-        for c in chunks:
-            a = unpack_arrays(c.data)
-            parts.append(Samples(
-                np.asarray(a["t_s"], np.float64), np.asarray(a["accel_mps2"], np.float64),
-                np.asarray(a["gyro_radps"], np.float64),
-                np.asarray(a["mag_ut"], np.float64) if "mag_ut" in a else None,
-                np.asarray(a["mts_ut"], np.float64) if "mts_ut" in a else None))  # fmt: skip
+        parts += [samples_of(unpack_arrays(c.data)) for c in chunks]
         after = chunks[-1].seq
     return Samples.concatenate(parts)
+
+
+def samples_of(a: Any) -> Samples:
+    """One stored raw batch's arrays as ``Samples``."""
+    return Samples(
+        np.asarray(a["t_s"], np.float64), np.asarray(a["accel_mps2"], np.float64),
+        np.asarray(a["gyro_radps"], np.float64),
+        np.asarray(a["mag_ut"], np.float64) if "mag_ut" in a else None,
+        np.asarray(a["mts_ut"], np.float64) if "mts_ut" in a else None)  # fmt: skip
 
 
 def device_time_now(db: Any, session_id: int, now: dt.datetime | None = None) -> float | None:
