@@ -8,24 +8,32 @@ increments stand in for the foot IMU's distance walked.
 Definitions, from the ARKit positions only and the same for every walk (``KokSuiteSettings``):
 
 * a sample is a **later pass** when some earlier sample, at least ``revisit_gap_m`` before it
-  along the walk, lies within ``revisit_radius_m`` of it (horizontally); else it is a **first
-  pass**. The map is built from the first-pass samples (each contiguous stretch a segment,
-  resampled every 0.1 m);
+  along the walk, lies within ``revisit_radius_m`` of it (horizontally) and was walked along
+  the same line, either way (``revisit_max_crossing_deg``: a path crossed at an angle, as at
+  the waist of the eight, is not walked again); else it is a **first pass**. The map is built
+  from the first-pass samples (each contiguous stretch a segment, resampled every 0.1 m); for
+  matching, each segment is carried on across its ends where the map's own geometry joins it
+  to another stretch of the map (:func:`extend_segments`: a loop closing on its start);
 * a **query** is a later-pass sample at the end of at least ``window_m`` walked entirely on
   later-pass samples; its truth is its ARKit position. The matcher is reset (no prior) at the
   start of every later-pass stretch, so nothing learnt while walking the map helps it.
 
-The field is levelled as R(q) · Rz(+90°) · m: the iPad's magnetometer axes are the ARKit body
-axes turned by 90° about z (the Kok repository's ``prepareData.m``).
+The field is levelled as R(q) · Rz(+90°) · (m − o): the iPad's magnetometer axes are the ARKit
+body axes turned by 90° about z (the Kok repository's ``prepareData.m``), and o is the iPad's
+hard-iron offset, fitted on each walk's own readings and orientations (no positions;
+:mod:`estimator.hard_iron`). Uncorrected, o turns with the iPad and adds up to ~12 µT to the
+levelled horizontal field (the eight), which then depends on the heading more than on the place.
 
 Two methods on the same queries, side by side:
 
 * **anchor** — a plain global subsequence DTW (:func:`estimator.dtw.subsequence_dtw`) of the last
   ``window_m`` (resampled by distance) on two heading-free components, |B_h| and B_z, each scaled
   by its spread on the map; every query answered (nothing refused).
-* **lodestone** — :class:`estimator.matcher.MapMatcher` with its default settings: oriented
-  features (B in the floor frame, Eq. 28–29), both walking directions, a local search around the
-  previous accepted match, poor or ambiguous matches refused.
+* **lodestone** — :class:`estimator.matcher.MapMatcher` with its default settings except three
+  (``KokSuiteSettings.matcher``): oriented features (B in the floor frame, Eq. 28–29), both
+  walking directions, a local search around the previous accepted match, poor or ambiguous
+  matches refused; no alignment across a segment join, rivals judged by place on the floor
+  (a joined map holds some places twice), a rigid match (band 0).
 
 Reported per walk: median and 90th-percentile horizontal error of accepted matches (m), the share
 of queries accepted, and the number of queries.
@@ -43,6 +51,7 @@ from scipy.spatial import cKDTree
 
 from app.docs_sections import write_section
 from estimator.dtw import resample_by_distance, subsequence_dtw
+from estimator.hard_iron import fit_hard_iron
 from estimator.magmap import MagneticMap, build_map
 from estimator.matcher import MapMatcher, MatcherSettings
 from estimator.quaternion import qmatrix_batch
@@ -58,10 +67,25 @@ class KokSuiteSettings:
     revisit_radius_m: float = 1.0
     """A sample within this of an earlier one (horizontally) is over a place already visited."""
     revisit_gap_m: float = 5.0
-    """… provided that earlier sample is at least this far back along the walk."""
+    """… provided that earlier sample is at least this far back along the walk …"""
+    revisit_max_crossing_deg: float | None = 45.0
+    """… and (unless None) was walked along the same line, within this angle of parallel or
+    antiparallel (a crossing is not a revisit)."""
     spacing_m: float = 0.1
     """Map and query resampling step."""
-    matcher: MatcherSettings = MatcherSettings()
+    self_calibrate: bool = True
+    """Remove the iPad magnetometer's hard-iron offset, fitted on the walk's own readings and
+    orientations (:func:`estimator.hard_iron.fit_hard_iron`; no positions), before levelling."""
+    join_segments: bool = True
+    """Carry each map segment on across its ends where the map's own geometry joins it to
+    another stretch of the map (:func:`extend_segments`, ``window_m`` of map each way)."""
+    matcher: MatcherSettings = MatcherSettings(
+        respect_segments=True, rivals_by_position=True, band_m=0.0
+    )
+    """The matcher's defaults but for a map of several segments (the first passes are
+    stretches of the walk that do not adjoin) and a rigid match (band 0: the query is
+    resampled by the distance ARKit walked, good to a few cm, so one step of it is one step
+    of the map, as the fusion's foot IMU; ``MatcherSettings.band_m``)."""
 
 
 @dataclass(frozen=True)
@@ -99,22 +123,123 @@ class KokResult:
         return out
 
 
-def levelled_field(walk: MagneticWalk) -> np.ndarray:
-    """The field (T, 3) µT in the ARKit world frame (z up): R(q) · Rz(+90°) · m."""
-    R = qmatrix_batch(walk.orientation)
-    out: np.ndarray = np.einsum("nij,jk,nk->ni", R, RZ_PLUS_90, walk.mag_ut)
+def sensor_to_world(walk: MagneticWalk) -> np.ndarray:
+    """(T, 3, 3) R(q) · Rz(+90°): the iPad magnetometer's axes in the ARKit world frame."""
+    out: np.ndarray = np.einsum("nij,jk->nik", qmatrix_batch(walk.orientation), RZ_PLUS_90)
     return out
 
 
-def later_pass(position_m: np.ndarray, radius_m: float, gap_m: float) -> np.ndarray:
-    """(T,) bool: True where an earlier sample ≥ gap_m back along the walk is within radius_m."""
+def levelled_field(walk: MagneticWalk, offset_ut: np.ndarray | None = None) -> np.ndarray:
+    """The field (T, 3) µT in the ARKit world frame (z up): R(q) · Rz(+90°) · (m − offset)."""
+    m = walk.mag_ut if offset_ut is None else walk.mag_ut - np.asarray(offset_ut)
+    out: np.ndarray = np.einsum("nij,nj->ni", sensor_to_world(walk), m)
+    return out
+
+
+def walking_direction(position_m: np.ndarray, half_chord_m: float = 0.4) -> np.ndarray:
+    """(T, 2) unit horizontal direction of travel: the chord from ``half_chord_m`` back to
+    ``half_chord_m`` on along the walk; (0, 0) where the walker stood (no chord)."""
+    xy = position_m[:, :2]
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
+    lo = np.clip(np.searchsorted(arc, arc - half_chord_m, side="left"), 0, len(xy) - 1)
+    hi = np.clip(np.searchsorted(arc, arc + half_chord_m, side="right") - 1, 0, len(xy) - 1)
+    chord = xy[hi] - xy[lo]
+    norm = np.linalg.norm(chord, axis=1, keepdims=True)
+    out: np.ndarray = np.where(norm > 0.5 * half_chord_m, chord / np.maximum(norm, 1e-12), 0.0)
+    return out
+
+
+def later_pass(
+    position_m: np.ndarray, radius_m: float, gap_m: float, max_crossing_deg: float | None = None
+) -> np.ndarray:
+    """(T,) bool: True where an earlier sample ≥ gap_m back along the walk is within radius_m
+    and, with ``max_crossing_deg``, was walked along the same line (either way: the directions
+    of travel within that angle of parallel or antiparallel). A path crossed at an angle is not
+    walked again: a 1-D map holds the field along its line, not across it."""
     xy = position_m[:, :2]
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
     tree = cKDTree(xy)
+    u = walking_direction(position_m)
+    cos_min = -1.0 if max_crossing_deg is None else math.cos(math.radians(max_crossing_deg))
     out = np.zeros(xy.shape[0], dtype=bool)
     for i, near in enumerate(tree.query_ball_point(xy, radius_m)):
-        out[i] = any(j < i and arc[i] - arc[j] >= gap_m for j in near)
+        # Where either stood still there is no direction to compare: any nearness counts.
+        out[i] = any(
+            j < i
+            and arc[i] - arc[j] >= gap_m
+            and (not (u[i].any() and u[j].any()) or abs(float(u[i] @ u[j])) >= cos_min)
+            for j in near
+        )
     return out
+
+
+def extend_segments(
+    mmap: MagneticMap, radius_m: float, extend_m: float, max_crossing_deg: float = 80.0
+) -> MagneticMap:
+    """The map with each segment carried on across its ends where the map itself says where
+    it goes: a segment's last (first) sample within ``radius_m`` of a sample of the map walked
+    along nearly the same line (within ``max_crossing_deg`` of parallel or antiparallel: wide,
+    as a segment often ends in a turn, e.g. a loop closing at a corner; only a path crossed
+    square on is not a way on) and not its own neighbour (≥ 2 ``radius_m`` along the
+    segment) joins it at the nearest such sample, and the ``extend_m`` of map that follow
+    (lead in) that sample, the way it was walked, are copied after (before) the segment. So a
+    query that runs off a segment's end into a place mapped elsewhere (a loop closing on its
+    start, an aisle rejoining the route) still finds one contiguous stretch to align with.
+    From the map's own positions only; copies keep their position and field. A loop that
+    closes exactly at a right-angled corner has no sample within that angle and stays open."""
+    n = len(mmap)
+    sp = mmap.spacing_m
+    xy = mmap.position_m[:, :2]
+    seg = mmap.segment
+    bounds = np.concatenate([[0], np.flatnonzero(np.diff(seg) != 0) + 1, [n]])
+    u = walking_direction(mmap.position_m)
+    cos_min = math.cos(math.radians(max_crossing_deg))
+    k_ext = int(round(extend_m / sp))
+    tree = cKDTree(xy)
+
+    def stretch(at: int, forward: bool) -> list[int]:
+        """Up to k_ext samples from ``at`` on (forward) or back, within its segment."""
+        k = int(np.searchsorted(bounds, at, side="right")) - 1
+        lo, hi = int(bounds[k]), int(bounds[k + 1])
+        idx = range(at, min(hi, at + k_ext)) if forward else range(at, max(lo - 1, at - k_ext), -1)
+        return list(idx)
+
+    def junction(end: int, k: int, outward: np.ndarray) -> list[int]:
+        """Samples that carry segment k on past sample ``end`` walking ``outward``."""
+        own_lo, own_hi = int(bounds[k]), int(bounds[k + 1])
+        best: tuple[float, int, float] | None = None
+        for j in tree.query_ball_point(xy[end], radius_m):
+            if own_lo <= j < own_hi and abs(mmap.s_m[j] - mmap.s_m[end]) < 2.0 * radius_m:
+                continue
+            c = float(u[j] @ outward)
+            if abs(c) < cos_min:
+                continue
+            d = float(np.linalg.norm(xy[j] - xy[end]))
+            if best is None or d < best[0]:
+                best = (d, j, c)
+        if best is None:
+            return []
+        _, j, c = best
+        return stretch(j, forward=c > 0)
+
+    rows: list[int] = []
+    labels: list[int] = []
+    for k in range(len(bounds) - 1):
+        lo, hi = int(bounds[k]), int(bounds[k + 1])
+        if not (u[lo].any() and u[hi - 1].any()):
+            before, after = [], []
+        else:
+            before = junction(lo, k, -u[lo])[::-1]  # the lead-in, in walking order
+            after = junction(hi - 1, k, u[hi - 1])
+        part = before + list(range(lo, hi)) + after
+        rows += part
+        labels += [k] * len(part)
+    r = np.asarray(rows, dtype=np.int64)
+    return MagneticMap(
+        sp * np.arange(r.shape[0], dtype=np.float64), mmap.position_m[r], mmap.b_ut[r],
+        mmap.g5_ut_per_m[r], mmap.orientation[r], mmap.quality[r],
+        np.asarray(labels, dtype=np.int64), sp,
+    )  # fmt: skip
 
 
 def _stats(errors: list[float], accepted: int, queries: int) -> MethodResult:
@@ -134,11 +259,15 @@ def evaluate_walk(walk: MagneticWalk, settings: KokSuiteSettings | None = None) 
     ms = replace(st.matcher)
     T = min(walk.mag_ut.shape[0], walk.position_m.shape[0], walk.orientation.shape[0])
     pos = walk.position_m[:T]
-    field = levelled_field(walk)[:T]
+    offset = None
+    if st.self_calibrate:
+        cut = replace(walk, mag_ut=walk.mag_ut[:T], orientation=walk.orientation[:T])
+        offset = fit_hard_iron(cut.mag_ut, sensor_to_world(cut)).offset_ut
+    field = levelled_field(walk, offset)[:T]
     q = walk.orientation[:T]
     xy = pos[:, :2]
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
-    later = later_pass(pos, st.revisit_radius_m, st.revisit_gap_m)
+    later = later_pass(pos, st.revisit_radius_m, st.revisit_gap_m, st.revisit_max_crossing_deg)
     first = ~later
     seg = np.cumsum(np.concatenate([[1], np.diff(first.astype(np.int64)) != 0])).astype(np.int64)
     mmap = build_map(pos[first], field[first], q[first], None, st.spacing_m, seg[first])
@@ -152,7 +281,10 @@ def evaluate_walk(walk: MagneticWalk, settings: KokSuiteSettings | None = None) 
 
     ours_err: list[float] = []
     ours_acc = 0
-    matcher = MapMatcher(replace(ms, match_every_m=0.0), mmap)
+    match_map = mmap
+    if st.join_segments:
+        match_map = extend_segments(mmap, st.revisit_radius_m, ms.window_m)
+    matcher = MapMatcher(replace(ms, match_every_m=0.0), match_map)
     feats = _features(field, ms.features)
     anchor_ref, anchor_scale = _anchor_reference(mmap)
     anchor_err: list[float] = []
@@ -240,8 +372,9 @@ def format_kok(results: list[KokResult]) -> str:
         )
     lines += [
         "",
-        "lodestone: MapMatcher defaults (oriented B in the floor frame, both directions, local "
-        "search after a match, poor or ambiguous matches refused); errors of accepted matches.",
+        "lodestone: MapMatcher (oriented B in the floor frame, both directions, local search "
+        "after a match, poor or ambiguous matches refused; segments kept apart, rivals by "
+        "place, rigid match); errors of accepted matches.",
         "anchor: plain global subsequence DTW on |B_h| and B_z, every query answered (this run); "
         "'issue anchor' is the median issue 4 quotes for it.",
     ]
@@ -256,8 +389,12 @@ def write_kok_docs(path: Path, results: list[KokResult]) -> None:
         "```", format_kok(results), "```", "",
         "Map = first pass over each place, queries = later passes (a sample is a later pass when "
         f"an earlier sample ≥ {KokSuiteSettings.revisit_gap_m} m back along the walk lies within "
-        f"{KokSuiteSettings.revisit_radius_m} m of it; ARKit positions); the field levelled as "
-        "R(q)·Rz(+90°)·m; distance walked from the ARKit position increments.",
+        f"{KokSuiteSettings.revisit_radius_m} m of it and was walked along the same line, within "
+        f"{KokSuiteSettings.revisit_max_crossing_deg}° of parallel either way; ARKit positions); "
+        "map segments carried on across their ends where the map's geometry joins them (a loop "
+        "closing); the field levelled as R(q)·Rz(+90°)·(m − o), o the iPad's hard-iron offset "
+        "fitted on the walk's own readings and orientations (no positions); distance walked "
+        "from the ARKit position increments.",
     ])  # fmt: skip
 
 

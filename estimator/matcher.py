@@ -35,6 +35,7 @@ from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from estimator.dtw import (
     DtwMatch,
@@ -96,6 +97,23 @@ class MatcherSettings:
     min_information: float = 0.25
     """With a prior: refuse a match whose posterior variance is not at least this share smaller
     than the prior's (the window's field says too little about where along the map it is)."""
+    scales: tuple[float, ...] = (1.0,)
+    """Distance scales tried for the query: the walked distances of the window are multiplied
+    by each (about its end, the walker's place) before resampling, and the scale whose best
+    alignment costs least is used (``Match.scale``). A foot IMU's distance is a few % off,
+    up to 12 % on the simulated walks; over a rigid 8 m window that is up to 1 m of misfit
+    at its start, enough to refuse every match. One uniform stretch per window gives a
+    look-alike place far less freedom than free warping (``band_m``). (1.0,): off."""
+    respect_segments: bool = False
+    """Treat the map's segments (``MagneticMap.segment``: stretches of a survey joined end to
+    end, not adjoining in space) as separate: no alignment crosses from one to the next, and a
+    local search whose predicted place has left the last match's segment turns global (the
+    walker went on into another segment or off the map). False: one continuous sequence."""
+    rivals_by_position: bool = False
+    """With ``respect_segments``: an alignment is a rival when its end lies more than
+    ``exclusion_m`` from the best one's on the floor (not along the map's index), so a map
+    that holds one place twice (a stretch repeated where its segments join) does not call a
+    match there ambiguous. False: by index, as the module docstring says."""
 
 
 @dataclass(frozen=True)
@@ -120,6 +138,9 @@ class Match:
     std_m: float = math.nan
     """A match made with a prior: the 1-sigma along the map of the likelihood alone, as a
     Gaussian measurement (the prior divided out of the posterior), m; NaN otherwise."""
+    scale: float = 1.0
+    """The distance scale of the query that fitted best (``MatcherSettings.scales``): map
+    metres per metre the caller said was walked, over the window."""
 
 
 class MapMatcher:
@@ -130,6 +151,10 @@ class MapMatcher:
             raise ValueError("the map needs at least two samples")
         if settings.min_window_m > settings.window_m:
             raise ValueError("min_window_m must not exceed window_m")
+        if not settings.scales or not all(0.5 <= k <= 2.0 for k in settings.scales):
+            raise ValueError(f"scales must be non-empty, each in [0.5, 2], got {settings.scales}")
+        # Walked distance kept: the window at the smallest scale tried.
+        self._history_m = settings.window_m / min(min(settings.scales), 1.0)
         self.settings = settings
         self.map = magnetic_map
         ref = magnetic_map.features(settings.features)
@@ -149,6 +174,9 @@ class MapMatcher:
             w = np.ones(k)
         self._weights = w / w.sum()  # mean cost per sample: 1 ≈ two unrelated places (×2)
         self._channels = k
+        seg = np.asarray(magnetic_map.segment)
+        cuts = np.flatnonzero(np.diff(seg) != 0) + 1
+        self._seg_bounds = np.concatenate([[0], cuts, [len(magnetic_map)]]).astype(np.int64)
         self.reset()
 
     def reset(self) -> None:
@@ -207,7 +235,7 @@ class MapMatcher:
         self._d.append(d)
         self._f.append((f - self._centre) * self._scale)
         st = self.settings
-        while len(self._d) > 2 and self._d[1] <= d - st.window_m:
+        while len(self._d) > 2 and self._d[1] <= d - self._history_m:
             self._d.popleft()
             self._f.popleft()
         if d - self._d[0] < st.min_window_m - 1e-9 or d < self._next_match_m:
@@ -240,12 +268,61 @@ class MapMatcher:
         band = int(round(st.band_m / self.map.spacing_m))
         return banded_subsequence_dtw(q, self._ref, self._weights, band, window, excl)
 
-    def _query(self, d: float) -> FloatArray:
+    def _segment_of(self, index: float) -> tuple[int, int]:
+        """[first, end) map indices of the segment holding ``index``."""
+        b = self._seg_bounds
+        k = int(np.searchsorted(b, min(max(index, 0.0), len(self.map) - 1.0), side="right")) - 1
+        return int(b[k]), int(b[k + 1])
+
+    def _align_segments(self, q: FloatArray, window: tuple[int, int], excl: int) -> DtwMatch:
+        """``_align`` on each segment's part of ``window`` (``respect_segments``): the best of
+        them, its rivals the other parts' and its own outside its neighbourhood; parts shorter
+        than half the query are skipped (no room for an alignment)."""
+        lo, hi = window
+        b = self._seg_bounds
+        edges = [lo, *[int(c) for c in b[(b > lo) & (b < hi)]], hi]
+        n = q.shape[0]
+        profile = np.full(hi - lo, math.inf)
+        best: DtwMatch | None = None
+        for a, e in zip(edges[:-1], edges[1:], strict=True):
+            if e - a < max(2, n // 2):
+                continue
+            r = self._align(q, (a, e), excl)
+            profile[a - lo : e - lo] = r.profile
+            if best is None or r.cost < best.cost:
+                best = r
+        if best is None or not math.isfinite(best.cost):
+            return DtwMatch(math.inf, -1, -1, math.inf, lo, hi, n, profile)
+        if self.settings.rivals_by_position:
+            far = self._far_from(best.end, np.arange(lo, hi))
+        else:
+            far = np.ones(hi - lo, dtype=bool)
+            far[max(0, best.end - lo - excl) : best.end - lo + excl + 1] = False
+        outside = float(profile[far].min()) if np.any(far) else math.inf
+        return DtwMatch(best.cost, best.start, best.end, outside, lo, hi, n, profile)
+
+    def _far_from(self, index: int, others: NDArray[np.int64]) -> NDArray[np.bool_]:
+        """(len(others),) bool: map samples ``others`` more than ``exclusion_m`` from sample
+        ``index`` on the floor."""
+        xy = self.map.position_m[:, :2]
+        d = np.linalg.norm(xy[np.asarray(others, dtype=np.int64)] - xy[index], axis=1)
+        out: NDArray[np.bool_] = d > self.settings.exclusion_m
+        return out
+
+    def _queries(self, d: float) -> list[tuple[float, FloatArray]]:
+        """The window resampled at the map's spacing, once per distance scale (``scales``,
+        nearest 1 first): (scale, query (n, K)), all of the window's n samples at scale 1; a
+        scale the kept walk is too short for is left out (but the first)."""
         st = self.settings
         sp = self.map.spacing_m
-        start = max(self._d[0], d - st.window_m)
-        _, q = resample_by_distance(np.fromiter(self._d, float), np.array(self._f), sp)
-        out: FloatArray = q[-int(round((d - start) / sp)) - 1 :] if q.shape[0] > 1 else q
+        dist = np.fromiter(self._d, float)
+        f = np.array(self._f)
+        n = int(round((d - max(dist[0], d - st.window_m)) / sp)) + 1
+        out: list[tuple[float, FloatArray]] = []
+        for k in sorted(st.scales, key=lambda v: abs(v - 1.0)):
+            _, q = resample_by_distance(d + k * (dist - d), f, sp)  # stretched about the end
+            if not out or q.shape[0] >= n:
+                out.append((k, q[-n:] if q.shape[0] > 1 else q))
         return out
 
     def _match_prior(self, d: float, pred: float, direction: int, std_m: float) -> Match:
@@ -255,8 +332,8 @@ class MapMatcher:
         that posterior from the prior (1/r² = 1/s² − 1/σ², z/r² = μ/s² − pred/σ²)."""
         st = self.settings
         sp = self.map.spacing_m
-        q = self._query(d) - self._offset
-        n = q.shape[0]
+        queries = self._queries(d)
+        n = queries[0][1].shape[0]
         M = len(self.map)
         sig = std_m / sp
         half = 4.0 * sig + 2.0
@@ -266,8 +343,11 @@ class MapMatcher:
         lo, hi = max(0, lo_p + off - (n - 1)), min(M, hi_p + off + 1)
         if hi - lo < n:
             return self._refused(d, pred, direction, "prior: the window runs off the map")
-        qq = q if direction > 0 else q[::-1]
-        r = self._align(qq, (lo, hi), int(round(st.exclusion_m / sp)))
+        fits = []
+        for k, qk in queries:  # the distance scale that fits best (``scales``)
+            qq = (qk - self._offset) if direction > 0 else (qk - self._offset)[::-1]
+            fits.append((self._align(qq, (lo, hi), int(round(st.exclusion_m / sp))), k, qq))
+        r, scale, qq = min(fits, key=lambda t: t[0].cost)
         prof = r.profile
         place = np.arange(lo, hi, dtype=np.float64) - off  # walker's index for each end b
         ok = np.isfinite(prof) & (place >= 0) & (place <= M - 1)
@@ -307,7 +387,7 @@ class MapMatcher:
             distance_m=d, index=z, s_m=float(np.interp(z, np.arange(M), self.map.s_m)),
             xy_m=self.map.xy_at(z), direction=direction, mean_cost=float(mean_cost),
             confidence=float(max(info, 0.0)), search="prior", accepted=not reason,
-            reason=reason, std_m=math.sqrt(r2) * sp,
+            reason=reason, std_m=math.sqrt(r2) * sp, scale=scale,
         )  # fmt: skip
         if m.accepted:
             self._last = m
@@ -321,9 +401,9 @@ class MapMatcher:
     def _match(self, d: float) -> Match:
         st = self.settings
         sp = self.map.spacing_m
-        q = self._query(d)
+        queries = self._queries(d)
         M = len(self.map)
-        n = q.shape[0]
+        n = queries[0][1].shape[0]
         window: tuple[int, int] = (0, M)
         search = "global"
         last = self._last
@@ -332,23 +412,32 @@ class MapMatcher:
             half = (st.window_m + st.search_margin_m) / sp
             lo, hi = int(math.floor(pred - half)), int(math.ceil(pred + half)) + 1
             lo, hi = max(0, lo), min(M, hi)
+            if st.respect_segments:
+                s_lo, s_hi = self._segment_of(last.index)
+                if not s_lo <= pred <= s_hi - 1:
+                    lo, hi = 0, 0  # left the segment: search globally
+                lo, hi = max(lo, s_lo), min(hi, s_hi)
             if hi - lo >= n // 2 + int(st.search_margin_m / sp):
                 window, search = (lo, hi), "local"
         excl = int(round(st.exclusion_m / sp))
-        tries: list[tuple[int, DtwMatch]] = [(1, self._align(q, window, excl))]
-        if st.both_directions:
-            tries.append((-1, self._align(q[::-1], window, excl)))
+        align = self._align_segments if st.respect_segments else self._align
+        tries: list[tuple[int, DtwMatch, float]] = []
+        for k, q in queries:  # each distance scale (``scales``), each direction
+            tries.append((1, align(q, window, excl), k))
+            if st.both_directions:
+                tries.append((-1, align(q[::-1], window, excl), k))
         tries.sort(key=lambda t: t[1].cost)
-        direction, best = tries[0]
+        direction, best, scale = tries[0]
         index = float(best.end if direction > 0 else best.start)
         rival = best.cost_outside
-        for dr, other in tries[1:]:
+        for dr, other, _ in tries[1:]:
             o_index = other.end if dr > 0 else other.start
-            if abs(o_index - index) > excl:
-                rival = min(rival, other.cost)
+            if st.rivals_by_position and st.respect_segments and o_index >= 0:
+                apart = bool(self._far_from(int(index), np.array([o_index]))[0])
             else:
-                # The same place the other way round: its own rivals still count.
-                rival = min(rival, other.cost_outside)
+                apart = abs(o_index - index) > excl
+            # The same place the other way round: its own rivals still count.
+            rival = min(rival, other.cost) if apart else min(rival, other.cost_outside)
         mean_cost = best.cost / n
         # Confidence 1 − cost/rival; a small floor (1e-6 per sample, normalised units) makes two
         # perfect fits (both ~0) count as fully ambiguous rather than divide 0 by 0.
@@ -368,6 +457,7 @@ class MapMatcher:
             distance_m=d, index=index, s_m=float(self.map.s_m[int(index)]),
             xy_m=self.map.xy_at(index), direction=direction, mean_cost=float(mean_cost),
             confidence=float(confidence), search=search, accepted=not reason, reason=reason,
+            scale=scale,
         )  # fmt: skip
         if m.accepted:
             self._last = m

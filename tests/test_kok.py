@@ -15,10 +15,12 @@ from app.kok_suite import (
     RZ_PLUS_90,
     KokResult,
     evaluate_walk,
+    extend_segments,
     kok_paths,
     later_pass,
     levelled_field,
 )
+from estimator.magmap import build_map
 from estimator.quaternion import qabout_z, qfrom_rotvec, qmatrix_batch, qmul
 from maps.formats.datasets import KOK
 from maps.formats.public import MagneticWalk, read_kok
@@ -37,6 +39,45 @@ def test_later_pass_is_defined_by_positions() -> None:
     later = later_pass(pos, radius_m=0.5, gap_m=5.0)
     assert not later[:110].any()  # the first lap (12 m) is new ground until it closes
     assert later[125:].all()  # the second lap revisits it
+    assert later_pass(pos, 0.5, 5.0, max_crossing_deg=45.0)[125:].all()  # walked the same way
+
+
+def test_a_crossing_is_not_a_revisit() -> None:
+    # An L-free cross: along x from (0, 0) to (6, 0), up to (6, 3), back to (3, 3), down
+    # through the first leg at (3, 0) and on to (3, -3): that last leg crosses, not revisits.
+    def leg(a: tuple[float, float], b: tuple[float, float]) -> np.ndarray:
+        n = int(round(10 * math.dist(a, b)))
+        f = np.arange(n) / n
+        return np.column_stack([a[0] + (b[0] - a[0]) * f, a[1] + (b[1] - a[1]) * f])
+
+    xy = np.concatenate([leg((0, 0), (6, 0)), leg((6, 0), (6, 3)), leg((6, 3), (3, 3)),
+                         leg((3, 3), (3, -3))])  # fmt: skip
+    pos = np.column_stack([xy, np.zeros(xy.shape[0])])
+    crossing = (np.abs(xy[:, 1]) < 0.3) & (np.arange(xy.shape[0]) > 150)
+    assert later_pass(pos, 0.5, 5.0)[crossing].any()  # by distance alone it would count
+    assert not later_pass(pos, 0.5, 5.0, max_crossing_deg=45.0)[crossing].any()
+
+
+def test_a_loop_is_carried_on_across_its_close() -> None:
+    # One lap of a 4 m × 2 m rectangle from the middle of a side, ending 0.3 m short of its
+    # start: the map's end joins its start (and its start its end), with the samples copied.
+    t = np.linspace(0.0, 11.7, 118)
+    knots = [0, 2, 4, 8, 10, 12]
+    x = np.interp(t, knots, [2, 4, 4, 0, 0, 2])
+    y = np.interp(t, knots, [0, 0, 2, 2, 0, 0])
+    pos = np.column_stack([x, y, np.zeros_like(x)])
+    B = np.column_stack([np.sin(t), np.cos(0.7 * t), 0.1 * t])
+    m = build_map(pos, B, np.tile([1.0, 0.0, 0.0, 0.0], (t.size, 1)))
+    e = extend_segments(m, radius_m=1.0, extend_m=2.0)
+    assert len(e) >= len(m) + 30  # ~2 m each way
+    assert set(e.segment.tolist()) == {0}
+    steps = np.linalg.norm(np.diff(e.position_m[:, :2], axis=0), axis=1)
+    assert steps.max() < 0.4  # one contiguous stretch: the 0.3 m close is the widest step
+    for row in e.b_ut:  # every sample is one of the map's (same place, same field)
+        assert np.min(np.linalg.norm(m.b_ut - row, axis=1)) < 1e-12
+    # An open path (its ends far from the rest) is left as it is.
+    o = build_map(pos[:60], B[:60], np.tile([1.0, 0.0, 0.0, 0.0], (60, 1)))
+    assert len(extend_segments(o, radius_m=1.0, extend_m=2.0)) == len(o)
 
 
 def test_levelling_undoes_the_ipad_frame() -> None:
@@ -76,26 +117,21 @@ def test_kok_matching_beats_the_in_run_anchor(name: str) -> None:
     assert r.lodestone.p90_error_m < r.anchor.p90_error_m
 
 
-def test_kok_square_meets_the_issue_bar() -> None:
-    r = _result("square")
+@pytest.mark.parametrize("name", ["square", "library"])
+def test_kok_meets_the_issue_bar(name: str) -> None:
+    r = _result(name)
     assert r.lodestone.median_error_m is not None
-    assert r.lodestone.median_error_m < ISSUE_BARS["square"]
+    assert r.lodestone.median_error_m < ISSUE_BARS[name]
     assert r.lodestone.accepted_share >= 0.8
-
-
-@pytest.mark.xfail(strict=True, reason="issue 4 bar not met yet: eight median 0.38 m (bar 0.28)")
-def test_kok_eight_meets_the_issue_bar() -> None:
-    r = _result("eight")
-    assert r.lodestone.median_error_m is not None
-    assert r.lodestone.median_error_m < ISSUE_BARS["eight"] and r.lodestone.accepted_share >= 0.8
 
 
 @pytest.mark.xfail(
     strict=True,
-    reason="issue 4 bar not met yet: library median 1.9 m at 52 % "
-    "accepted (bar 0.45 m, 80 %): weak field, passes in opposite directions",
+    reason="issue 4 bar not met: eight median 0.33 m at 79 % accepted (bar 0.28 m, 80 %); "
+    "its later laps run 0.22 m (median) beside the first, and its field, the iPad's offset "
+    "removed, varies by 1-3 uT",
 )
-def test_kok_library_meets_the_issue_bar() -> None:
-    r = _result("library")
+def test_kok_eight_meets_the_issue_bar() -> None:
+    r = _result("eight")
     assert r.lodestone.median_error_m is not None
-    assert r.lodestone.median_error_m < ISSUE_BARS["library"] and r.lodestone.accepted_share >= 0.8
+    assert r.lodestone.median_error_m < ISSUE_BARS["eight"] and r.lodestone.accepted_share >= 0.8

@@ -269,3 +269,27 @@ def test_position_filter_equations_one_step() -> None:
         f.update(np.zeros(2), 0.0)
     with pytest.raises(ValueError, match="axes"):
         PositionFilter(PositionFilterSettings(axes=4))
+
+
+def test_respect_segments_keeps_alignments_off_a_join() -> None:
+    # Two stretches of the corridor stored end to end in the wrong order (x 20→40, then x 0→20):
+    # in the joined sequence x = 40 is followed by x = 0, which no walker can do.
+    pa, Ba, Ga, qa = _walk(20.0, 40.0, 0.1, 11)
+    pb, Bb, Gb, qb = _walk(0.0, 20.0, 0.1, 12)
+    seg = np.concatenate([np.zeros(len(pa)), np.ones(len(pb))]).astype(np.int64)
+    m = build_map(np.vstack([pa, pb]), np.vstack([Ba, Bb]), np.vstack([qa, qb]),
+                  np.concatenate([Ga, Gb]), segment=seg)  # fmt: skip
+    # A "walk" that does exactly that jump: the field of x 37.5→40, then of x 0→2.
+    p1, B1, G1, _ = _walk(37.5, 40.0, 0.1, 13)
+    p2, B2, G2, _ = _walk(0.1, 2.0, 0.1, 14)
+    f = oriented_features(np.vstack([B1, B2]), np.concatenate([G1, G2]))
+    d = 0.1 * np.arange(f.shape[0])
+    base = MatcherSettings(band_m=0.0, both_directions=False)
+    results = {}
+    for respect in (False, True):
+        mm = MapMatcher(MatcherSettings(**{**base.__dict__, "respect_segments": respect}), m)
+        out = [r for i in range(f.shape[0]) if (r := mm.update(float(d[i]), f[i])) is not None]
+        results[respect] = out[-1]
+    assert results[False].accepted and results[False].mean_cost < 0.1  # fits across the join
+    assert results[True].mean_cost > 5 * results[False].mean_cost  # no alignment crosses it
+    assert not results[True].accepted or abs(results[True].xy_m[0] - 2.0) > 1.0
