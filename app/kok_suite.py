@@ -253,8 +253,13 @@ def _stats(errors: list[float], accepted: int, queries: int) -> MethodResult:
     )
 
 
-def evaluate_walk(walk: MagneticWalk, settings: KokSuiteSettings | None = None) -> KokResult:
-    """Both methods on one walk (see the module docstring)."""
+def evaluate_walk(
+    walk: MagneticWalk,
+    settings: KokSuiteSettings | None = None,
+    trace: list[dict[str, Any]] | None = None,
+) -> KokResult:
+    """Both methods on one walk (see the module docstring). ``trace``, when given, receives
+    one row per query: walked distance, our match (or None) and its error, the anchor's."""
     st = settings or KokSuiteSettings()
     ms = replace(st.matcher)
     T = min(walk.mag_ut.shape[0], walk.position_m.shape[0], walk.orientation.shape[0])
@@ -309,6 +314,10 @@ def evaluate_walk(walk: MagneticWalk, settings: KokSuiteSettings | None = None) 
         qa = qa[-int(round(ms.window_m / st.spacing_m)) - 1 :] * anchor_scale
         r = subsequence_dtw(qa, anchor_ref)
         anchor_err.append(float(np.linalg.norm(mmap.xy_at(r.end) - xy[i])))
+        if trace is not None:
+            trace.append({"distance_m": float(arc[i]), "match": m, "anchor_error_m": anchor_err[-1],
+                          "error_m": None if m is None else float(np.linalg.norm(m.xy_m - xy[i])),
+                          "truth_xy_m": xy[i].copy()})  # fmt: skip
     return KokResult(
         walk.name, T, float(arc[-1]), float(mmap.s_m[-1]) if len(mmap) else 0.0,
         _stats(ours_err, ours_acc, n_query), _stats(anchor_err, len(anchor_err), n_query),

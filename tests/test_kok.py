@@ -135,3 +135,40 @@ def test_kok_eight_meets_the_issue_bar() -> None:
     r = _result("eight")
     assert r.lodestone.median_error_m is not None
     assert r.lodestone.median_error_m < ISSUE_BARS["eight"] and r.lodestone.accepted_share >= 0.8
+
+
+def _walk(name: str) -> MagneticWalk:
+    path = kok_paths()[name]
+    if not path.exists():
+        msg = f"SKIPPED: Kok walk {name} not found at {path} (it comes from {KOK})"
+        if os.environ.get("CI") == "true":
+            pytest.fail(msg)
+        pytest.skip(msg)
+    return read_kok(path)
+
+
+@pytest.mark.parametrize("name", ["square", "eight", "library"])
+def test_the_self_calibrated_offset_makes_revisits_agree(name: str) -> None:
+    # Fitted without positions; judged with them: the levelled field at a place walked again
+    # (ARKit positions within 0.15 m) agrees better with the map's once the offset is removed.
+    from scipy.spatial import cKDTree
+
+    from app.kok_suite import sensor_to_world
+    from estimator.hard_iron import fit_hard_iron
+
+    w = _walk(name)
+    later = later_pass(w.position_m, 1.0, 5.0, 45.0)
+    xy = w.position_m[:, :2]
+    first, again = np.flatnonzero(~later), np.flatnonzero(later)
+    d, j = cKDTree(xy[first]).query(xy[again])
+    a, b = again[d < 0.15], first[j[d < 0.15]]
+    offset = fit_hard_iron(w.mag_ut, sensor_to_world(w)).offset_ut
+
+    def mismatch(o: np.ndarray | None) -> float:
+        f = levelled_field(w, o)
+        return float(np.sqrt(np.mean(np.sum((f[a] - f[b]) ** 2, axis=1))))
+
+    raw, calibrated = mismatch(None), mismatch(offset)
+    assert calibrated < raw
+    if name == "eight":  # the iPad turns through every heading: ~13 µT of offset shows
+        assert calibrated < 0.5 * raw
