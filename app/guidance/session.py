@@ -17,8 +17,11 @@ How it decides (docs/guidance.md has the full list):
 - Off route: ``d`` above ``off_route_m`` for ``off_route_confirm_s``. Wrong way: on the route
   but ``s`` fallen ``wrong_way_m`` behind the furthest point reached. Both reroute from where
   the walker is (a U-turn costs ``uturn_penalty_m``) and say the way back.
-- Uncertain (the pose's flag, or ``position_std_m`` above ``uncertain_std_m``): "position
-  uncertain, please stop", and no guidance until the position is good again.
+- Uncertain (``position_std_m`` above ``uncertain_std_m`` at once; the pose's own flag once it
+  has held ``uncertain_confirm_s``, until it has been off ``uncertain_clear_s``): "position
+  uncertain, please stop", and no guidance until the position is good again, except a warning
+  off route / the wrong way when the estimate is ``confident_sigma`` sigma beyond its threshold.
+- A turn instruction falling due more than ``turn_late_m`` past the turn is not said.
 """
 
 from __future__ import annotations
@@ -59,7 +62,9 @@ class GuidanceSettings:
     approach_max_m: float = 7.0
     """... but never nearer than ``approach_min_m`` nor further than ``approach_max_m``."""
     turn_now_m: float = 0.5
-    """The turn itself is said this far before the turn point."""
+    """The turn itself is said this far before the turn point ..."""
+    turn_late_m: float = 1.0
+    """... and not at all once the walker is further than this past it."""
     door_ahead_m: float = 4.0
     stairs_ahead_m: float = 6.0
     landmark_lead_m: float = 1.0
@@ -77,6 +82,18 @@ class GuidanceSettings:
     """Progress along the route, without warnings, that ends an off-route episode."""
     uturn_penalty_m: float = 10.0
     uncertain_std_m: float = 3.0
+    """A pose whose 1-sigma exceeds this is uncertain at once, whatever its flag says."""
+    uncertain_confirm_s: float = 2.0
+    """A pose flagged ``uncertain`` (the estimator's own threshold, 0.5 m for the fusion) starts
+    an uncertain episode once the flag has held this long ..."""
+    uncertain_clear_s: float = 2.0
+    """... and the episode ends once the flag has been off this long: a filter's std hovering at
+    its threshold flickers, and "please stop", "position found" every second helps nobody."""
+    confident_sigma: float = 2.0
+    """During an uncertain episode (std at most ``uncertain_std_m``) the walker is still told
+    off route or the wrong way, when the estimate is this many sigma beyond those thresholds:
+    leaving the mapped route is what makes a map-matched estimate uncertain, and the IMU alone
+    still knows over a few metres that the walker went straight on or turned round."""
     uncertain_repeat_s: float = 15.0
     uncertain_alert_s: float = 30.0
     stop_radius_m: float = 0.75
@@ -183,6 +200,10 @@ class GuidanceSession:
         self._last_warning_t = -math.inf
         self._uncertain: _Episode = _Episode()
         self._last_uncertain_msg = -math.inf
+        self._flag_since: float | None = None
+        self._clear_since: float | None = None
+        self._std = 0.0
+        self._lost = False
         self._stop_anchor: tuple[float, float, float] | None = None
         self._stop_alerted = False
         self._last_pose_t: float | None = None
@@ -225,19 +246,28 @@ class GuidanceSession:
         n = len(recent)
         self._xy = (sum(x for x, _ in recent) / n, sum(y for _, y in recent) / n)
 
-        uncertain = p.uncertain or p.position_std_m > self.settings.uncertain_std_m
+        self._std = p.position_std_m if math.isfinite(p.position_std_m) else math.inf
+        hard = not self._std <= self.settings.uncertain_std_m
+        uncertain = self._uncertain_now(p, hard)
         out += self._watch_stop(p)
         if uncertain:
             out += self._while_uncertain(p)
+            if not hard and self.route is not None and self._started and not self._arrived:
+                out += self._follow(p, confident_only=True)
             return out + self._flush()
         if self._uncertain.active:
             self._uncertain.active = False
             self._alert_active.discard("position_uncertain")
             self._queue = [q for q in self._queue if q.kind != "uncertain"]
             if self.route is not None and not self._arrived:
-                self._s_max = self._s = self._project(widen=True)[0]
-                self._say("resume", Priority.URGENT, lambda: self._phrase_resume(),
-                          key=("resume", self._order))  # fmt: skip
+                self._s_max = self._s = self._project(widen=self._lost)[0]
+                # At a turn, the turn instruction itself is what to hear (said as it falls due,
+                # below); a "position found, in 1 metre ..." first would outlast the turn.
+                nxt = self._next_action_feature()
+                near = self.settings.turn_now_m + 1.5 * max(self._speed(), 0.5)
+                if nxt is None or nxt[1].kind != "turn" or nxt[1].s_m - self._s > near:
+                    self._say("resume", Priority.URGENT, lambda: self._phrase_resume(),
+                              key=("resume", self._order))  # fmt: skip
 
         if self.route is None:
             try:
@@ -251,6 +281,28 @@ class GuidanceSession:
         if not self._arrived:
             out += self._follow(p)
         return out + self._flush()
+
+    def _uncertain_now(self, p: GuidancePose, hard: bool) -> bool:
+        """Whether guidance treats this pose as uncertain: at once when ``hard`` (std above
+        uncertain_std_m), else by the pose's flag with hysteresis (confirm / clear times)."""
+        st = self.settings
+        if p.uncertain or hard:
+            self._clear_since = None
+            if self._flag_since is None:
+                self._flag_since = p.t_s
+        else:
+            self._flag_since = None
+            if self._clear_since is None:
+                self._clear_since = p.t_s
+        if hard:
+            self._lost = True  # the position was not tracked meanwhile: search wide on resume
+            return True
+        if self._uncertain.active:
+            return self._clear_since is None or p.t_s - self._clear_since < st.uncertain_clear_s
+        if self._flag_since is not None and p.t_s - self._flag_since >= st.uncertain_confirm_s:
+            self._lost = False
+            return True
+        return False
 
     def tick(self, t_s: float) -> list[GuidanceMessage | Alert]:
         """Call periodically with the pose clock's current time: raises ``device_offline``
@@ -381,7 +433,12 @@ class GuidanceSession:
         rest = sum(leg.length_m for leg in self.route.legs[self._leg_i + 1 :])
         return max(0.0, self._leg.length_m - self._s) + rest
 
-    def _follow(self, p: GuidancePose) -> list[GuidanceMessage | Alert]:
+    def _follow(
+        self, p: GuidancePose, confident_only: bool = False
+    ) -> list[GuidanceMessage | Alert]:
+        """Track progress and warn off route / the wrong way; then the features due. With
+        ``confident_only`` (an uncertain episode) only warnings beyond ``confident_sigma``
+        sigma of the thresholds, and no features."""
         out: list[GuidanceMessage | Alert] = []
         st = self.settings
         assert self.route is not None
@@ -404,6 +461,7 @@ class GuidanceSession:
                     key=self._rkey("level"),
                 )
             return out
+        margin = st.confident_sigma * self._std if confident_only else 0.0
         s, d = self._project()
         self._s, self._d = s, d
         if s > self._s_max:
@@ -412,7 +470,7 @@ class GuidanceSession:
             self._alert_active.discard("off_route")
             self._alert_active.discard("wrong_way")
         # Off route (sustained) or the wrong way (on the route, going backwards).
-        if d > st.off_route_m:
+        if d > st.off_route_m + margin:
             if self._off_since is None:
                 self._off_since = p.t_s
             if (
@@ -424,12 +482,12 @@ class GuidanceSession:
         else:
             self._off_since = None
             if (
-                self._s_max - s >= st.wrong_way_m
+                self._s_max - s >= st.wrong_way_m + margin
                 and p.t_s - self._last_warning_t >= st.warning_repeat_s
             ):
                 out += self._warn("wrong_way", p)
                 return out
-        if d <= st.off_route_m:
+        if d <= st.off_route_m and not confident_only:
             self._trigger_features()
         return out
 
@@ -599,12 +657,23 @@ class GuidanceSession:
         if f is not None and f.kind == "turn" and dist <= self._approach_m():
             d = turn_direction(f.angle_rad)
             text = f"In {say_distance(dist, *self._u())}, {turn_words(d)}."
-            return text, dist, d, {"remaining_m": round(self._remaining(), 1)}
+            return (
+                text,
+                dist,
+                d,
+                {
+                    "remaining_m": round(self._remaining(), 1),
+                    "next_turn_index": _turn_index(self._next_action_feature()),
+                },
+            )
         return (
             capitalise(self._phrase_walk()) + ".",
             dist,
             "forward",
-            {"remaining_m": round(self._remaining(), 1)},
+            {
+                "remaining_m": round(self._remaining(), 1),
+                "next_turn_index": _turn_index(self._next_action_feature()),
+            },
         )
 
     def _phrase_resume(self) -> tuple[str, float | None, str | None, dict[str, Any]]:
@@ -631,7 +700,9 @@ class GuidanceSession:
                         Priority.TURN,
                         self._render_turn(i, f),
                         key=k_now,
-                        valid=self._still(f.s_m + 3.0),
+                        # Said late it is wrong: past the turn point by more than this, the
+                        # walker has turned or gone on (and off-route will say the way back).
+                        valid=self._still(f.s_m + st.turn_late_m),
                     )
                     continue
                 if k_app in self._told:

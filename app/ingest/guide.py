@@ -74,8 +74,9 @@ class SessionGuide:
         std = float(msg.get("position_std_m") or 0.0)
         if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(t)):
             return
+        # The estimator's own uncertain flag, when the pose carries one (the fused estimator's).
         pose = GuidancePose(t, (x, y), None, std if math.isfinite(std) else 0.0,
-                            level=self.level)  # fmt: skip
+                            bool(msg.get("uncertain", False)), self.level)  # fmt: skip
         async with self.lock:
             if self.last_t_s is not None and t <= self.last_t_s:
                 return

@@ -1,0 +1,539 @@
+"""``lodestone evaluate --suite guidance``: guidance measured on the estimator's fused poses.
+
+A blind walker is guided from the estimate, not from the truth. For the demo building's routes
+R1–R3 this runs the full fusion exactly as ``--suite sim`` does (the same survey maps, trials,
+seeds, profiles and device calibrations, from :mod:`app.sim_suite`), feeds the fused poses at
+``GUIDANCE_HZ`` to a :class:`app.guidance.GuidanceSession` following the planned route (with the
+filter's 1-sigma and its ``uncertain`` flag), and measures every message against the **true**
+foot position at the moment the message is given:
+
+* each turn: the true distance to the turn point at its last announcement (bar 2–8 m), at the
+  turn instruction (bar ≤ 1 m), whether the direction said is the way the true path turns; or,
+  instead, whether the walker was told "position uncertain" near it (allowed only where the
+  estimate was flagged uncertain: never a confident wrong instruction);
+* arrival: the true distance to the destination when it is said (bar ≤ 1 m);
+* wrong instructions: an off-route / wrong-way / reroute message while the true walker is on the
+  route and walking it forwards, or a turn said the wrong way;
+* two scenarios where the walker leaves the planned route R1 (routes added to the simulated
+  building as the guidance walk tests do; the map is still R1's, which is what the device has):
+  a **wrong turn** (straight on east at the central corridor instead of right; bar: told off
+  route within 6 m of the junction, and rerouted) and a **turn back** (round at the central
+  corridor, back to the entrance; bar: told within 5 m walked back).
+
+The same measurement on the true positions (``source="truth"``) is the reference: what guidance
+does when the position is right.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from app.docs_sections import write_section
+from app.guidance import Alert, GuidanceMessage, GuidancePose, GuidanceSession, GuidanceSettings
+from app.sim_suite import (
+    ROUTES,
+    SENSORS,
+    TRIAL_PROFILES,
+    device_calibration,
+    initial_pose,
+    route_map,
+    trial_seed,
+)
+from estimator.fusion import FusedEstimator, FusionSettings
+from estimator.magmap import MagneticMap
+from estimator.sim.building import Building, Route, building_geojson, demo_building
+from estimator.sim.walk import SimulatedWalk, simulate_walk
+from maps.routing import BuildingGraph
+from maps.routing import Route as GuideRoute
+
+GUIDANCE_HZ = 10.0
+"""Poses given to guidance per second (the live pose stream's rate)."""
+ANNOUNCE_MIN_M, ANNOUNCE_MAX_M = 2.0, 8.0
+TURN_MAX_M = 1.0
+ARRIVAL_MAX_M = 1.0
+WRONG_TURN_MAX_M = 6.0
+TURN_BACK_MAX_M = 5.0
+SCENARIO_PROFILES = ("cane", "typical", "brisk")
+SCENARIOS: dict[str, tuple[str, tuple[str, ...]]] = {
+    # name: (the planned route, the nodes the walker really walks)
+    "wrong_turn": ("R1", ("n-north-entrance", "j-nw", "j-nc", "d-n135", "j-ne")),
+    "turn_back": ("R1", ("n-north-entrance", "j-nw", "j-nc", "j-nw", "n-north-entrance")),
+}
+LEAVE_NODE = "j-nc"
+"""Where both scenarios leave the planned route."""
+
+
+@dataclass(frozen=True)
+class TurnResult:
+    """One turn of the planned route as the walker was guided through it. Distances are from
+    the TRUE position when the message was given, m (NaN: not given)."""
+
+    index: int
+    direction: str
+    announce_m: float
+    turn_m: float
+    turn_messages: int
+    direction_ok: bool
+    told_uncertain: bool
+    """The walker was told "position uncertain" within ANNOUNCE_MAX_M before the turn."""
+    flagged_uncertain: bool
+    """The estimate was flagged uncertain at some pose within ANNOUNCE_MAX_M before the turn."""
+
+    @property
+    def guided(self) -> bool:
+        return (ANNOUNCE_MIN_M <= self.announce_m <= ANNOUNCE_MAX_M
+                and self.turn_m <= TURN_MAX_M and self.turn_messages == 1
+                and self.direction_ok)  # fmt: skip
+
+    @property
+    def ok(self) -> bool:
+        """Guided within the bars, or — only where the estimate was uncertain — told so."""
+        if self.guided:
+            return True
+        # A turn instruction that was given must be right, uncertain or not.
+        given_ok = self.turn_messages == 0 or (self.turn_messages == 1
+                                               and self.turn_m <= TURN_MAX_M)  # fmt: skip
+        return given_ok and self.direction_ok and self.told_uncertain and self.flagged_uncertain
+
+
+@dataclass(frozen=True)
+class GuidanceRun:
+    """One walk guided from one position source (``fused`` or ``truth``)."""
+
+    name: str
+    scenario: str
+    route: str
+    profile: str
+    seed: int
+    source: str
+    mean_error_m: float
+    """Mean horizontal distance of the guided positions from the truth, m (0 for truth)."""
+    uncertain_share: float
+    """Share of the guided poses flagged uncertain."""
+    turns: tuple[TurnResult, ...]
+    arrival_m: float
+    arrivals: int
+    wrong: tuple[str, ...]
+    """Instructions pointing the wrong way (described)."""
+    uncertain_messages: int
+    overlaps: int
+    """Messages that started before the previous one had finished."""
+    told_m: float = math.nan
+    """Scenarios: true distance from leaving the route (wrong turn) or walked back (turn back)
+    when first told, m."""
+    rerouted: bool = False
+    messages: tuple[dict[str, Any], ...] = ()
+    """The transcript: each message's JSON with the true position and the guided one."""
+    arrival_uncertain: bool = False
+    """Arrival not said, the walker told "position uncertain" at the end instead, where the
+    estimate was flagged uncertain."""
+
+    @property
+    def arrival_ok(self) -> bool:
+        if self.arrivals == 1:
+            return self.arrival_m <= ARRIVAL_MAX_M
+        return self.arrivals == 0 and self.arrival_uncertain
+
+    @property
+    def passed(self) -> bool:
+        if self.wrong or self.overlaps:
+            return False
+        if self.scenario == "route":
+            return all(t.ok for t in self.turns) and self.arrival_ok
+        limit = WRONG_TURN_MAX_M if self.scenario == "wrong_turn" else TURN_BACK_MAX_M
+        return self.told_m <= limit and self.rerouted
+
+    def as_json(self) -> dict[str, Any]:
+        def num(v: float) -> float | None:
+            return None if not math.isfinite(v) else round(float(v), 3)
+
+        return {
+            "name": self.name, "scenario": self.scenario, "route": self.route,
+            "profile": self.profile, "seed": self.seed, "source": self.source,
+            "mean_error_m": num(self.mean_error_m),
+            "uncertain_share": round(self.uncertain_share, 4),
+            "turns": [{"index": t.index, "direction": t.direction, "announce_m": num(t.announce_m),
+                       "turn_m": num(t.turn_m), "turn_messages": t.turn_messages,
+                       "direction_ok": t.direction_ok, "told_uncertain": t.told_uncertain,
+                       "flagged_uncertain": t.flagged_uncertain, "guided": t.guided, "ok": t.ok}
+                      for t in self.turns],
+            "arrival_m": num(self.arrival_m), "arrivals": self.arrivals, "wrong": list(self.wrong),
+            "uncertain_messages": self.uncertain_messages, "overlaps": self.overlaps,
+            "told_m": num(self.told_m), "rerouted": self.rerouted,
+            "arrival_uncertain": self.arrival_uncertain, "passed": self.passed,
+        }  # fmt: skip
+
+
+@dataclass(frozen=True)
+class GuidedPoses:
+    """What guidance is fed and the truth beside it, at GUIDANCE_HZ: times (N,) s, guided
+    positions (N, 2) m, their 1-sigma (N,) m and ``uncertain`` flags (N,), true foot
+    positions (N, 2) m."""
+
+    t_s: np.ndarray
+    xy_m: np.ndarray
+    std_m: np.ndarray
+    uncertain: np.ndarray
+    true_xy_m: np.ndarray
+
+
+def demo_graph(building: Building | None = None) -> BuildingGraph:
+    return BuildingGraph.from_geojson(building_geojson(building or demo_building()))
+
+
+def with_route(building: Building, name: str, nodes: Sequence[str]) -> Building:
+    """The building with one more route (a walk that leaves a planned route)."""
+    return dataclasses.replace(building, routes=(*building.routes, Route(name, tuple(nodes))))
+
+
+def _rows(walk: SimulatedWalk) -> np.ndarray:
+    step = max(1, round(1.0 / (GUIDANCE_HZ * float(np.median(np.diff(walk.samples.t_s))))))
+    return np.arange(0, len(walk.samples.t_s), step)
+
+
+def fused_poses(walk: SimulatedWalk, mmap: MagneticMap, settings: FusionSettings) -> GuidedPoses:
+    """The walk's fused poses, as the sim suite runs them, at GUIDANCE_HZ."""
+    fe = FusedEstimator(settings, mmap, device_calibration(walk), initial_pose(walk))
+    out = fe.run(walk.samples)
+    k = _rows(walk)
+    return GuidedPoses(out.t_s[k], out.position_m[k, :2], out.position_std_m[k],
+                       out.uncertain[k].copy(), walk.truth.position_m[k, :2])  # fmt: skip
+
+
+def true_poses(walk: SimulatedWalk) -> GuidedPoses:
+    """The walk's true foot positions at GUIDANCE_HZ (the reference run)."""
+    k = _rows(walk)
+    xy = walk.truth.position_m[k, :2]
+    n = len(k)
+    return GuidedPoses(walk.samples.t_s[k], xy, np.zeros(n), np.zeros(n, dtype=bool), xy)
+
+
+def planned_route(graph: BuildingGraph, building: Building, route: str) -> GuideRoute:
+    return graph.route_through(building.route(route).nodes)
+
+
+def guide(
+    graph: BuildingGraph,
+    planned: GuideRoute,
+    poses: GuidedPoses,
+    settings: GuidanceSettings | None = None,
+) -> tuple[GuidanceSession, list[tuple[GuidanceMessage | Alert, int]]]:
+    """Feed the poses to a session following ``planned``; every item with its pose row."""
+    s = GuidanceSession(graph, planned, settings=settings)
+    log: list[tuple[GuidanceMessage | Alert, int]] = []
+    last = (math.nan, math.nan)
+    for k in range(len(poses.t_s)):
+        xy, std = poses.xy_m[k], float(poses.std_m[k])
+        if np.all(np.isfinite(xy)) and math.isfinite(std):
+            last = (float(xy[0]), float(xy[1]))
+            p = GuidancePose(float(poses.t_s[k]), last, None, std, bool(poses.uncertain[k]))
+        elif math.isfinite(last[0]):  # no position: uncertain, where it was last
+            p = GuidancePose(float(poses.t_s[k]), last, None, math.inf, True)
+        else:
+            continue
+        for m in s.update(p):
+            log.append((m, k))
+    return s, log  # fmt: skip
+
+
+def _path_turn_sign(true_xy: np.ndarray, k: int, turn_xy: np.ndarray) -> float:
+    """Signed turn of the true path where it passes ``turn_xy`` nearest row ``k``: the path
+    1.5 m either side of that point (not a fixed time: a slow walker lingers)."""
+    lo, hi = max(0, k - 600), min(len(true_xy), k + 600)
+    kk = lo + int(np.argmin(np.linalg.norm(true_xy[lo:hi] - turn_xy, axis=1)))
+    gap = np.linalg.norm(true_xy - true_xy[kk], axis=1)
+    near = gap < 1.5
+    j0 = int(np.flatnonzero(~near[:kk])[-1]) if np.any(~near[:kk]) else 0
+    j1 = kk + int(np.flatnonzero(~near[kk:])[0]) if np.any(~near[kk:]) else len(true_xy) - 1
+    b, a = true_xy[kk] - true_xy[j0], true_xy[j1] - true_xy[kk]
+    return math.atan2(b[0] * a[1] - b[1] * a[0], float(b @ a))
+
+
+def _arc_of(true_xy: np.ndarray, planned: GuideRoute) -> np.ndarray:
+    """Arc of each true position along the planned route's first leg, tracked forwards."""
+    leg = planned.legs[0]
+    out = np.empty(len(true_xy))
+    s = 0.0
+    for k, xy in enumerate(true_xy):
+        s = leg.project(xy, s - 3.0, s + 3.0)[0]
+        out[k] = s
+    return out
+
+
+def measure(
+    name: str,
+    scenario: str,
+    route: str,
+    profile: str,
+    seed: int,
+    source: str,
+    graph: BuildingGraph,
+    planned: GuideRoute,
+    poses: GuidedPoses,
+    settings: GuidanceSettings | None = None,
+) -> GuidanceRun:
+    """Guide one walk and measure every message against the true position (module docstring)."""
+    session, log = guide(graph, planned, poses, settings)
+    true = poses.true_xy_m
+    msgs = [(m, k) for m, k in log if isinstance(m, GuidanceMessage)]
+    overlaps = sum(1 for (a, _), (b, _) in zip(msgs[:-1], msgs[1:], strict=True)
+                   if b.t_s < a.t_s + a.duration_s - 1e-9)  # fmt: skip
+    leg = planned.legs[0]
+    arc = _arc_of(true, planned)
+    lateral = np.array(
+        [leg.project(xy, a - 3.0, a + 3.0)[1] for xy, a in zip(true, arc, strict=True)]
+    )
+    on_route = lateral <= 1.5
+    forward = np.concatenate([[True], np.diff(arc) >= -0.02])
+    # A walk that leaves the route: the row where it does (the walker passes LEAVE_NODE).
+    leave_k = len(true)
+    if scenario != "route":
+        node_xy = np.array(graph.nodes[LEAVE_NODE].xy_m)
+        d_node = np.linalg.norm(true - node_xy, axis=1)
+        leave_k = int(np.argmin(d_node[: int(np.argmax(arc)) + 50] + 0.0))
+    wrong: list[str] = []
+    for m, k in msgs:
+        # A warning while the walker is still on the planned route, walking it forwards (over
+        # the last second).
+        warning = m.kind in ("off_route", "wrong_way", "rerouted") and k < leave_k
+        if warning and on_route[k] and np.all(forward[max(0, k - 10) : k + 1]):
+            wrong.append(f"{m.kind} at true arc {arc[k]:.1f} m: {m.text}")
+    turns: list[TurnResult] = []
+    for i, f in enumerate(leg.features):
+        if f.kind != "turn" or (scenario != "route" and f.s_m > arc[leave_k - 1] - 1.5):
+            continue  # a scenario's walker leaves the route at this turn, by design
+        fxy = np.array(f.xy_m)
+        told = [k for m, k in msgs
+                if (m.kind == "approach" and m.details.get("turn_index") == i)
+                or (m.kind in ("start", "turn", "rerouted", "resume")
+                    and m.details.get("next_turn_index") == i)]  # fmt: skip
+        now = [(m, k) for m, k in msgs if m.kind == "turn" and m.details.get("turn_index") == i]
+        announce = float(np.linalg.norm(true[told[-1]] - fxy)) if told else math.nan
+        turn_m = float(np.linalg.norm(true[now[0][1]] - fxy)) if now else math.nan
+        ok = True
+        said = [(m, k) for m, k in msgs if m.details.get("turn_index") == i and m.direction]
+        for m, k in said:
+            sign = _path_turn_sign(true, k, fxy)
+            want = "left" if sign > 0 else "right"
+            if m.direction is None or want not in m.direction:
+                ok = False
+                wrong.append(f"{m.kind} turn {i}: said {m.direction}, path turns {want}")
+        window = (arc >= f.s_m - ANNOUNCE_MAX_M) & (arc <= f.s_m)
+        rows = np.flatnonzero(window)
+        k0, k1 = (int(rows[0]), int(rows[-1])) if rows.size else (0, -1)
+        told_unc = any(m.kind == "uncertain" and k0 <= k <= k1 for m, k in msgs)
+        told_unc |= any(session_uncertain_at(session, float(poses.t_s[k])) for k in rows[-1:])
+        flagged = bool(rows.size and np.any(poses.uncertain[k0 : k1 + 1]))
+        turns.append(TurnResult(i, str(now[0][0].direction if now else
+                                       (said[0][0].direction if said else "")),
+                                announce, turn_m, len(now), ok, told_unc, flagged))  # fmt: skip
+    dest = np.array(graph.nodes[planned.destination].xy_m)
+    arr = [k for m, k in msgs if m.kind == "arrival"]
+    arrival = float(np.linalg.norm(true[arr[0]] - dest)) if arr else math.nan
+    # Not said: allowed only if the walker was told "position uncertain" at the end and the
+    # estimate was flagged uncertain over the last ANNOUNCE_MAX_M.
+    end = np.flatnonzero(arc >= leg.length_m - ANNOUNCE_MAX_M)
+    arrival_uncertain = bool(not arr and scenario == "route" and end.size
+                             and session_uncertain_at(session, float(poses.t_s[-1]))
+                             and np.any(poses.uncertain[end]))  # fmt: skip
+    told_m, rerouted = math.nan, False
+    if scenario == "wrong_turn":
+        off = [(m, k) for m, k in msgs if m.kind == "off_route" and k >= leave_k]
+        if off:
+            told_m = float(np.linalg.norm(true[off[0][1]] - np.array(graph.nodes[LEAVE_NODE].xy_m)))
+            rerouted = bool(off[0][0].details.get("rerouted")) and session.reroutes >= 1
+    elif scenario == "turn_back":
+        ww = [(m, k) for m, k in msgs if m.kind in ("wrong_way", "off_route") and k >= leave_k]
+        if ww:
+            k = ww[0][1]
+            step = np.linalg.norm(np.diff(true[leave_k : k + 1], axis=0), axis=1)
+            told_m = float(np.sum(step))
+            rerouted = bool(ww[0][0].details.get("rerouted")) and ww[0][0].direction == "back"
+    err = np.linalg.norm(poses.xy_m - true, axis=1)
+    transcript = tuple({**m.to_json(), "true_xy_m": [round(float(v), 2) for v in true[k]],
+                        "guided_xy_m": [round(float(v), 2) for v in poses.xy_m[k]]}
+                       for m, k in msgs)  # fmt: skip
+    return GuidanceRun(name, scenario, route, profile, seed, source,
+                       float(np.nanmean(err)) if np.any(np.isfinite(err)) else math.nan,
+                       float(np.mean(poses.uncertain)), tuple(turns), arrival, len(arr),
+                       tuple(wrong), sum(1 for m, _ in msgs if m.kind == "uncertain"), overlaps,
+                       told_m, rerouted, transcript, arrival_uncertain)  # fmt: skip
+
+
+def session_uncertain_at(session: GuidanceSession, t_s: float) -> bool:
+    """Whether the walker had been told "position uncertain" and not "position found" since, at
+    ``t_s`` (from the session's transcript)."""
+    state = False
+    for m in session.messages:
+        if m.t_s > t_s:
+            break
+        if m.kind == "uncertain":
+            state = True
+        elif m.kind == "resume":
+            state = False
+    return state
+
+
+def scenario_seed(scenario: str, trial: int) -> int:
+    return 3000 + 100 * list(SCENARIOS).index(scenario) + trial
+
+
+@dataclass(frozen=True)
+class SuiteWalk:
+    """One walk of the suite: its name, scenario, planned route, profile, seed, the simulated
+    walk and the planned route's map."""
+
+    name: str
+    scenario: str
+    route: str
+    profile: str
+    seed: int
+    walk: SimulatedWalk
+    map: MagneticMap
+
+
+def suite_walks(
+    fusion: FusionSettings | None = None,
+    routes: tuple[str, ...] = ROUTES,
+    trials: int = 4,
+    scenarios: tuple[str, ...] = tuple(SCENARIOS),
+    scenario_trials: int = len(SCENARIO_PROFILES),
+) -> Iterator[SuiteWalk]:
+    """R1–R3 × trials with the sim suite's seeds, profiles and survey maps, then the scenarios
+    (walked on the building with their route added, guided along and mapped as R1)."""
+    st = fusion or FusionSettings()
+    b = demo_building()
+    maps: dict[str, MagneticMap] = {}
+
+    def mmap(route: str) -> MagneticMap:
+        if route not in maps:
+            maps[route] = route_map(b, route, 100 + ROUTES.index(route), st)
+        return maps[route]
+
+    for route in routes:
+        for k in range(trials):
+            prof = TRIAL_PROFILES[k % len(TRIAL_PROFILES)]
+            seed = trial_seed(route, k)
+            w = simulate_walk(b, route, prof, seed, SENSORS)
+            yield SuiteWalk(f"{route}-t{k}-{prof}", "route", route, prof, seed, w, mmap(route))
+    for sc in scenarios:
+        route, nodes = SCENARIOS[sc]
+        walked = with_route(b, f"{route}-{sc}", nodes)
+        for k in range(scenario_trials):
+            prof = SCENARIO_PROFILES[k % len(SCENARIO_PROFILES)]
+            seed = scenario_seed(sc, k)
+            w = simulate_walk(walked, f"{route}-{sc}", prof, seed, SENSORS)
+            yield SuiteWalk(f"{sc}-t{k}-{prof}", sc, route, prof, seed, w, mmap(route))
+
+
+def measure_walk(
+    sw: SuiteWalk, poses: GuidedPoses, source: str, settings: GuidanceSettings | None = None
+) -> GuidanceRun:
+    b = demo_building()
+    graph = demo_graph(b)
+    return measure(sw.name, sw.scenario, sw.route, sw.profile, sw.seed, source, graph,
+                   planned_route(graph, b, sw.route), poses, settings)  # fmt: skip
+
+
+def run_suite(
+    fusion: FusionSettings | None = None,
+    settings: GuidanceSettings | None = None,
+    routes: tuple[str, ...] = ROUTES,
+    trials: int = 4,
+    scenarios: tuple[str, ...] = tuple(SCENARIOS),
+    scenario_trials: int = len(SCENARIO_PROFILES),
+    truth: bool = True,
+) -> list[GuidanceRun]:
+    """Every walk of :func:`suite_walks` guided from its fused poses and (``truth``) its true
+    positions."""
+    st = fusion or FusionSettings()
+    runs: list[GuidanceRun] = []
+    for sw in suite_walks(st, routes, trials, scenarios, scenario_trials):
+        runs.append(measure_walk(sw, fused_poses(sw.walk, sw.map, st), "fused", settings))
+        if truth:
+            runs.append(measure_walk(sw, true_poses(sw.walk), "truth", settings))
+    return runs
+
+
+def _f(v: float, w: int = 5, p: int = 2) -> str:
+    return f"{'—':>{w}s}" if not math.isfinite(v) else f"{v:{w}.{p}f}"
+
+
+def format_guidance(runs: list[GuidanceRun]) -> str:
+    lines = [
+        "Guidance on the estimator's fused poses (full fusion as --suite sim), distances from "
+        "the TRUE position when each message is given",
+        f"{'run':24s} {'src':5s} {'err m':>5s} {'unc':>4s} {'turns':>5s} {'guided':>6s} "
+        f"{'unc.':>4s} {'announce m':>11s} {'turn m':>9s} {'arr m':>5s} {'told m':>6s} "
+        f"{'wrong':>5s} {'pass':>4s}",
+    ]  # fmt: skip
+    for r in runs:
+        ann = [t.announce_m for t in r.turns if math.isfinite(t.announce_m)]
+        now = [t.turn_m for t in r.turns if math.isfinite(t.turn_m)]
+        ann_s = f"{min(ann):4.1f}–{max(ann):4.1f}" if ann else "—"
+        now_s = f"{min(now):3.1f}–{max(now):3.1f}" if now else "—"
+        guided = sum(t.guided for t in r.turns)
+        unc = sum(t.told_uncertain and not t.guided for t in r.turns)
+        lines.append(
+            f"{r.name:24s} {r.source:5s} {_f(r.mean_error_m)} {100 * r.uncertain_share:3.0f}% "
+            f"{len(r.turns):5d} {guided:6d} {unc:4d} {ann_s:>11s} {now_s:>9s} "
+            f"{_f(r.arrival_m)} {_f(r.told_m, 6, 1)} {len(r.wrong):5d} "
+            f"{'yes' if r.passed else 'NO':>4s}"
+        )
+    lines += ["", "Per route (fused):"]
+    for key in dict.fromkeys((r.scenario, r.route) for r in runs):
+        rs = [r for r in runs if (r.scenario, r.route) == key and r.source == "fused"]
+        if not rs:
+            continue
+        ts = [t for r in rs for t in r.turns]
+        label = key[1] if key[0] == "route" else key[0]
+        lines.append(f"  {label:10s} walks {len(rs)}, passed {sum(r.passed for r in rs)}; turns "
+                     f"{len(ts)}, guided {sum(t.guided for t in ts)}, told uncertain instead "
+                     f"{sum(t.told_uncertain and not t.guided for t in ts)}, failed "
+                     f"{sum(not t.ok for t in ts)}; wrong instructions "
+                     f"{sum(len(r.wrong) for r in rs)}")  # fmt: skip
+    lines += [
+        "",
+        f"Bars: turn announced {ANNOUNCE_MIN_M:g}–{ANNOUNCE_MAX_M:g} m before it ('announce m'), "
+        f"the turn instruction within {TURN_MAX_M:g} m ('turn m'), arrival within "
+        f"{ARRIVAL_MAX_M:g} m ('arr m'), no instruction pointing the wrong way ('wrong'); a "
+        f"wrong turn told within {WRONG_TURN_MAX_M:g} m of the junction and a turn back within "
+        f"{TURN_BACK_MAX_M:g} m walked ('told m'). 'unc': share of poses the estimate flags "
+        "uncertain; 'unc.': turns where the walker was told \"position uncertain\" instead of "
+        "guided (allowed only where the estimate was flagged uncertain).",
+    ]
+    for r in runs:
+        for w in r.wrong:
+            lines.append(f"  {r.name} ({r.source}): {w}")
+    return "\n".join(lines)
+
+
+def write_guidance_docs(path: Path, runs: list[GuidanceRun]) -> None:
+    write_section(path, "lodestone evaluate --suite guidance", [
+        "## Measured on the estimator's fused poses",
+        "",
+        "Written by `lodestone evaluate --suite guidance --write-docs docs/guidance.md`.",
+        "",
+        "```", format_guidance(runs), "```",
+    ], title="# Guidance")  # fmt: skip
+
+
+def run_guidance_command(args: Any) -> int:
+    """``lodestone evaluate --suite guidance [--json] [--write-docs MD]``."""
+    import json
+
+    runs = run_suite()
+    if args.json:
+        print(json.dumps({"suite": "guidance", "runs": [r.as_json() for r in runs]}, indent=2))
+    else:
+        print(format_guidance(runs))
+    if args.write_docs:
+        write_guidance_docs(args.write_docs, runs)
+    return 0
