@@ -97,7 +97,8 @@ def ablation_variants(base: EstimatorSettings) -> list[tuple[str, EstimatorSetti
     defaults with an option they leave off (measured, not adopted).
     """
     thesis_stance = replace(base.stance, detector="threshold", max_airborne_s=0.0)
-    unlevelled = replace(base.zupt, level_max_rise_m=0.0)
+    first_row_rest = replace(base.zupt, rest_at_stillest=False)
+    unlevelled = replace(first_row_rest, level_max_rise_m=0.0)
     no_tilt = replace(unlevelled, tilt_correction=False)
     no_corr = replace(base.orientation, gravity_correction=False)
     raw_corr = replace(base.orientation, use_lowpass=False)
@@ -123,6 +124,8 @@ def ablation_variants(base: EstimatorSettings) -> list[tuple[str, EstimatorSetti
         ("  + missed-stance recovery",
          thesis.with_(orientation=raw_corr, stance=recovering, zupt=unlevelled)),
         ("  + level-floor constraint per stride",
+         thesis.with_(orientation=raw_corr, stance=recovering, zupt=first_row_rest)),
+        ("  + zero velocity at the stillest row",
          thesis.with_(orientation=raw_corr, stance=recovering, zupt=base.zupt)),
     ]  # fmt: skip
     rows.append(("defaults", base))

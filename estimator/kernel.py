@@ -75,7 +75,8 @@ P_STILL_MIN = 35
 P_BIAS_MEMORY = 36
 P_LEVEL_MAX = 37
 P_STILL_SPREAD = 38
-N_PAR = 39
+P_REST_STILLEST = 39
+N_PAR = 40
 
 # Indices into the scalar state ``sc``.
 S_T_PREV = 0
@@ -212,6 +213,24 @@ def _learn_gyro_bias(
     gb[1] += k * (w_raw[1] - gb[1])
     gb[2] += k * (w_raw[2] - gb[2])
     sc[S_BIAS_UPDATES] += 1.0
+
+
+@jit
+def stillest_row_from(sw_rate: FloatArray, j: int, n_sw: int) -> int:
+    """The row of least angular rate among rows j..n_sw−1 (the first on a tie), where the
+    confirmed stance's zero velocity is applied (k2 of Eq. 13b; ours).
+
+    The stance test's trailing window holds a few samples before the foot stops turning (the
+    forefoot still slapping down, the foot still rolling): a zero velocity imposed there cuts
+    real motion and spreads it, wrongly, over the swing as drift. Among the rows the test has
+    held for when the stance is confirmed (``min_stance_s``), the foot is stillest where it
+    turns least.
+    """
+    best = j
+    for r in range(j + 1, n_sw):
+        if sw_rate[r] < sw_rate[best]:
+            best = r
+    return best
 
 
 @jit
@@ -752,6 +771,8 @@ def process(
         rest = confirmed or recovered >= 0
         if confirmed:
             j = int(sc[S_RAW_RUN_INDEX])
+            if par[P_REST_STILLEST] > 0.5:
+                j = stillest_row_from(sw_rate, j, n_sw)
             up_lo, up_hi = j, n_sw
         elif recovered >= 0:
             j = recovered

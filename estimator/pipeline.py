@@ -83,6 +83,7 @@ def _params(s: EstimatorSettings, ring: int) -> FloatArray:
     par[K.P_STILL_MIN] = s.calibration.still_min_s
     par[K.P_BIAS_MEMORY] = s.calibration.bias_memory_s
     par[K.P_LEVEL_MAX] = s.zupt.level_max_rise_m if s.zupt.enabled else 0.0
+    par[K.P_REST_STILLEST] = float(s.zupt.rest_at_stillest)
     return par
 
 
@@ -159,6 +160,8 @@ class Estimator:
         if sc[K.S_IN_SWING] > 0.5 and n_sw > 0:
             confirmed = sc[K.S_RAW_RUN] > 0
             j = int(sc[K.S_RAW_RUN_INDEX]) if confirmed else n_sw - 1
+            if confirmed and self.settings.zupt.rest_at_stillest:
+                j = K.stillest_row_from(a["sw_rate"], j, n_sw)
             v = np.empty((j + 1, 3))
             p = np.empty((j + 1, 3))
             correct_swing(a["sw_t"], a["sw_dt"], a["sw_v"], j + 1, sc[K.S_T_K1], a["p"],

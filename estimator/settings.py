@@ -32,9 +32,9 @@ class CalibrationSettings:
     online_gyro_bias: bool = False
     """Go on learning the gyro bias wherever the foot is truly still (see
     ``kernel._learn_gyro_bias``): a warm-up of 1.5 s is short, and people fidget in it.
-    Off by default: on the shared logs it helps short_walk (0.162 → 0.123 m) and
-    SensorConnectData_34/35 a little but hurts long_walk (0.265 → 0.47 m), SensorConnectData_31
-    (0.61 → 0.85 %) and _33 (0.37 → 2.1 %): a standing foot sways slowly and steadily, which no
+    Off by default: on the shared logs it helps short_walk (0.142 → 0.115 m) and
+    SensorConnectData_32/34/35 a little but hurts long_walk (0.244 → 0.49 m), SensorConnectData_31
+    (0.54 → 1.03 %) and _33 (0.05 → 1.45 %): a standing foot sways slowly and steadily, which no
     test on the rate alone tells from a bias (see the ablation row)."""
     still_max_rate_radps: float = 0.05
     """Truly still: the mean angular rate over the stance test's window, less the bias learnt so
@@ -138,6 +138,12 @@ class ZuptSettings:
     """Off gives plain double integration (the first row of thesis Table 3)."""
     tilt_correction: bool = True
     """Spread the tilt error seen at each new stance back over the swing (ours; see kernel)."""
+    rest_at_stillest: bool = True
+    """Apply a confirmed stance's zero velocity (Eq. 13b's k2) at its stillest row so far (least
+    angular rate, see ``kernel.stillest_row_from``), not at the first row the test held; the
+    rows between join the swing. On the shared logs it lowers every figure (short_walk 0.162
+    → 0.142 m, long_walk 0.265 → 0.244 m, SensorConnectData_31–35 0.61/0.46/0.37/2.77/3.25 →
+    0.54/0.35/0.05/2.49/3.04 %)."""
     tilt_correction_max_rad: float = 0.2
     """A larger apparent tilt error is not a drift but a bad stance: leave the swing as it is."""
     level_max_rise_m: float = 0.05
