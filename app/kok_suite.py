@@ -113,6 +113,8 @@ class KokResult:
     map_m: float
     lodestone: MethodResult
     anchor: MethodResult
+    raw_field: MethodResult | None = None
+    """Ablation: lodestone on the field levelled without removing the iPad's offset."""
 
     def as_json(self) -> dict[str, Any]:
         out: dict[str, Any] = {"name": self.name, "samples": self.samples,
@@ -120,6 +122,8 @@ class KokResult:
                                "map_length_m": round(self.map_m, 3)}  # fmt: skip
         out.update(self.lodestone.as_json())
         out["anchor"] = self.anchor.as_json()
+        if self.raw_field is not None:
+            out["raw_field"] = self.raw_field.as_json()
         return out
 
 
@@ -354,7 +358,13 @@ def run_suite(settings: KokSuiteSettings | None = None) -> tuple[list[KokResult]
         if not path.exists():
             missing.append(f"SKIPPED {name}: not found at {path}; it comes from {KOK}")
             continue
-        results.append(evaluate_walk(read_kok(path), settings))
+        walk = read_kok(path)
+        st = settings or KokSuiteSettings()
+        r = evaluate_walk(walk, st)
+        if st.self_calibrate:
+            raw = evaluate_walk(walk, replace(st, self_calibrate=False)).lodestone
+            r = replace(r, raw_field=raw)
+        results.append(r)
     return results, missing
 
 
@@ -379,6 +389,18 @@ def format_kok(results: list[KokResult]) -> str:
             f"{100 * r.lodestone.accepted_share:7.1f}% | {f(r.anchor.median_error_m, 10)} "
             f"{f(r.anchor.p90_error_m, 6)} | {ANCHOR_MEDIANS_M.get(r.name, math.nan):12.2f}"
         )
+    if any(r.raw_field is not None for r in results):
+        note = (
+            "ablation: lodestone on the field levelled without removing the iPad's offset "
+            "(o turns with the iPad: a compass of the heading, not the place's field)"
+        )
+        lines += ["", note]
+        for r in results:
+            if r.raw_field is not None:
+                a = r.raw_field
+                lines.append(f"{r.name:8s} {'':7s} {'':6s} {a.queries:7d} | "
+                             f"{f(a.median_error_m, 8)} {f(a.p90_error_m, 6)} "
+                             f"{100 * a.accepted_share:7.1f}%")  # fmt: skip
     lines += [
         "",
         "lodestone: MapMatcher (oriented B in the floor frame, both directions, local search "
@@ -403,7 +425,11 @@ def write_kok_docs(path: Path, results: list[KokResult]) -> None:
         "map segments carried on across their ends where the map's geometry joins them (a loop "
         "closing); the field levelled as R(q)·Rz(+90°)·(m − o), o the iPad's hard-iron offset "
         "fitted on the walk's own readings and orientations (no positions); distance walked "
-        "from the ARKit position increments.",
+        "from the ARKit position increments.", "",
+        "The anchor matches issue 4's square figure but not its eight and library ones under any "
+        "construction tried (query 4–12 m, one or both directions, offset removed or not, "
+        "revisit radius 0.5 or 1 m): most later passes of the library walk its aisles the other "
+        "way, which a forward-only DTW cannot match (0.89 m with both directions).",
     ])  # fmt: skip
 
 

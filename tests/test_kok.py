@@ -128,8 +128,8 @@ def test_kok_meets_the_issue_bar(name: str) -> None:
 @pytest.mark.xfail(
     strict=True,
     reason="issue 4 bar not met: eight median 0.33 m at 79 % accepted (bar 0.28 m, 80 %); "
-    "its later laps run 0.22 m (median) beside the first, and its field, the iPad's offset "
-    "removed, varies by 1-3 uT",
+    "the error is along the loop (median 0.30 m; 0.10 m across it): with the iPad's offset "
+    "removed its field varies by only 1-3 uT, and 4 m of it place the walker to +-0.3 m",
 )
 def test_kok_eight_meets_the_issue_bar() -> None:
     r = _result("eight")
