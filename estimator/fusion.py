@@ -73,6 +73,7 @@ from estimator.mts import (
     tensor_from_mts,
     to_floor,
 )
+from estimator.mts_attitude import HandAhrs, HandAhrsSettings, HandImuCalibration
 from estimator.mts_calibration import MtsCalibration
 from estimator.pipeline import Estimator, settings_from_dict
 from estimator.position import PositionFilter, PositionFilterSettings
@@ -80,7 +81,7 @@ from estimator.quaternion import qmatrix_batch
 from estimator.settings import EstimatorSettings
 from estimator.types import _BATCH_FIELDS, FloatArray, PoseBatch, Samples
 
-MtsAttitude = Literal["walking", "foot"]
+MtsAttitude = Literal["walking", "foot", "imu"]
 
 
 @dataclass(frozen=True)
@@ -121,7 +122,9 @@ class FusionSettings:
     """w of the MTS (thesis 3.1: 10 mm)."""
     mts_attitude: MtsAttitude = "walking"
     """``foot``: the MTS has the foot's slerped stance attitude (thesis 2.5.2); ``walking``:
-    level, yaw = slerped foot yaw − the foot's learnt offset from the walking direction."""
+    level, yaw = slerped foot yaw − the foot's learnt offset from the walking direction;
+    ``imu``: the attitude of an IMU on the MTS (``Samples.hand_imu``, estimator.mts_attitude),
+    its yaw anchored to that walking yaw; ``walking`` until the hand IMU has samples."""
     hand_yaw_offset_rad: float = 0.0
     """Assumed yaw of the MTS relative to the walking direction (before the map refines it)."""
     field_window_s: float = 0.1
@@ -178,6 +181,8 @@ class FusionSettings:
     is where the MTS was (``estimator.survey.SurveySettings.mts_ahead_m``), so the body is this
     far behind the matched place; the foot is then placed by the IMU's own foot-to-body offset
     at that instant."""
+    hand_ahrs: HandAhrsSettings = field(default_factory=HandAhrsSettings)
+    """The hand IMU's attitude filter (``mts_attitude="imu"``)."""
 
 
 @dataclass(frozen=True)
@@ -279,6 +284,7 @@ class FusedEstimator:
         magnetic_map: MagneticMap | None = None,
         mts_calibration: MtsCalibration | None = None,
         initial_pose: tuple[float, float, float] | None = None,
+        hand_imu_calibration: HandImuCalibration | None = None,
     ) -> None:
         st = settings or FusionSettings()
         if initial_pose is None and magnetic_map is not None and st.matcher.features == "oriented":
@@ -303,6 +309,11 @@ class FusedEstimator:
             self._place(np.asarray(initial_pose[:2], dtype=np.float64), float(initial_pose[2]))
         self._mts_t: deque[float] = deque()  # pending MTS samples (device time, reading)
         self._mts_v: deque[FloatArray] = deque()
+        self._mts_h: deque[FloatArray] = deque()  # the hand IMU's sample on each (NaN: none)
+        self.hand_ahrs = HandAhrs(st.hand_ahrs, hand_imu_calibration)
+        self.attitude_log: list[tuple[float, FloatArray]] | None = None
+        """Set to a list to record (t, the MTS-to-floor quaternion) per MTS sample (a
+        diagnostic for comparing the ``mts_attitude`` modes; not kept in the snapshot)."""
         self._mts_hist: deque[tuple[float, FloatArray]] = deque()  # for the centred average
         self._rows: list[PoseBatch] = []  # final IMU poses not yet emitted
         self._row_start = 0  # rows of self._rows[0] already emitted
@@ -336,6 +347,8 @@ class FusedEstimator:
             for i in have:
                 self._mts_t.append(float(samples.t_s[i]))
                 self._mts_v.append(samples.mts_ut[i].copy())
+                h = samples.hand_imu
+                self._mts_h.append(np.full(6, np.nan) if h is None else h[i].copy())
         self._take(self.imu.push(samples))
         return self._advance(final=False)
 
@@ -390,6 +403,9 @@ class FusedEstimator:
             a["filter_x"], a["filter_C"] = self.filter.x, self.filter.C
         a["mts_t"] = np.array(self._mts_t, dtype=np.float64)
         a["mts_v"] = _stack(list(self._mts_v), (4, 3))
+        a["mts_h"] = _stack(list(self._mts_h), (6,))
+        a["hand_ahrs"] = self.hand_ahrs.state()
+        a["hand_cal"] = self.hand_ahrs.calibration.as_array()
         a["hist_t"] = np.array([t for t, _ in self._mts_hist], dtype=np.float64)
         a["hist_v"] = _stack([v for _, v in self._mts_hist], (4, 3))
         a["rows_len"] = np.array([len(p) for p in self._rows], dtype=np.int64)
@@ -466,6 +482,12 @@ class FusedEstimator:
             obj.filter.C = z["filter_C"].copy()
         obj._mts_t = deque(float(t) for t in z["mts_t"])
         obj._mts_v = deque(v.copy() for v in z["mts_v"])
+        if "mts_h" in z.files:
+            obj._mts_h = deque(h.copy() for h in z["mts_h"])
+            obj.hand_ahrs = HandAhrs(st.hand_ahrs, HandImuCalibration.from_array(z["hand_cal"]))
+            obj.hand_ahrs.set_state(z["hand_ahrs"])
+        else:  # a snapshot from before the hand IMU
+            obj._mts_h = deque(np.full(6, np.nan) for _ in obj._mts_t)
         obj._mts_hist = deque((float(t), v.copy()) for t, v in zip(z["hist_t"], z["hist_v"],
                                                                    strict=True))  # fmt: skip
         cols = {name: z["rows_" + name] for name in _BATCH_FIELDS}
@@ -602,8 +624,9 @@ class FusedEstimator:
                 break
             self._mts_t.popleft()
             v = self._mts_v.popleft()
+            h = self._mts_h.popleft()
             out.append(self._emit_until(t))
-            self._mts_sample(t, v, final)
+            self._mts_sample(t, v, final, h)
         if final or not self._mts_t and not self._anchors:
             pass
         # Poses with no MTS sample after them yet are emitted once a stance ends beyond them.
@@ -631,7 +654,9 @@ class FusedEstimator:
         f = (t - a.t_s) / max(b.t_s - a.t_s, 1e-9)
         return slerp(a.q, b.q, f), a.arc_m + f * (b.arc_m - a.arc_m), b.offset_rad
 
-    def _mts_sample(self, t: float, reading: FloatArray, final: bool) -> None:
+    def _mts_sample(
+        self, t: float, reading: FloatArray, final: bool, hand: FloatArray | None = None
+    ) -> None:
         st = self.settings
         self._counts["mts_samples"] += 1
         # Centred average of the window (the later samples are still in the pending queue).
@@ -648,12 +673,20 @@ class FusedEstimator:
         B_s, G_s = tensor_from_mts(cal, st.mts_baseline_m)  # Eq. 16, 30
         B_s, G_s = B_s.mean(axis=0)[None], G_s.mean(axis=0)[None]
         q_foot, d, foot_offset = self._interp(t)
-        if st.mts_attitude == "foot":
+        if st.mts_attitude == "imu" and hand is not None:
+            # The hand IMU's attitude, its yaw anchored to the walking yaw (estimator frame).
+            self.hand_ahrs.update(t, hand, float(_yaw(q_foot)) - foot_offset)
+        if st.mts_attitude == "imu" and self.hand_ahrs.ready:
+            q = _qmul(_about_z(np.array(self._yaw0 + self._track_yaw + self._yaw_corr)),
+                      self.hand_ahrs.q)  # fmt: skip
+        elif st.mts_attitude == "foot":
             q = _qmul(_about_z(np.array(self._yaw0 + self._track_yaw + self._yaw_corr)),
                       q_foot)  # thesis 2.5.2  # fmt: skip
         else:
             yaw = float(_yaw(q_foot)) - foot_offset + self._yaw0 + self._track_yaw + self._yaw_corr
             q = _about_z(np.array(yaw))
+        if self.attitude_log is not None:
+            self.attitude_log.append((t, np.asarray(q, dtype=np.float64).reshape(4).copy()))
         B_f, G_f = to_floor(q[None], B_s, G_s)  # Eq. 28–29 (the map is in the floor frame)
         if self.matcher is None:
             self.field_log.append((t, d, B_f[0], G_f[0], q))
@@ -1006,7 +1039,9 @@ def _settings_from_dict(d: dict[str, Any]) -> FusionSettings:
     m = dict(d["matcher"])
     if m.get("channel_weights") is not None:
         m["channel_weights"] = tuple(m["channel_weights"])
-    rest = {k: v for k, v in d.items() if k not in ("estimator", "matcher", "position")}
+    rest = {k: v for k, v in d.items()
+            if k not in ("estimator", "matcher", "position", "hand_ahrs")}  # fmt: skip
+    rest["hand_ahrs"] = HandAhrsSettings(**d.get("hand_ahrs", {}))
     return FusionSettings(estimator=settings_from_dict(d["estimator"]),
                           matcher=MatcherSettings(**m),
                           position=PositionFilterSettings(**d["position"]), **rest)  # fmt: skip

@@ -21,7 +21,9 @@ class Samples:
     ``t_s`` device time in s, non-decreasing; ``accel_mps2`` specific force in m/s² (reads +g
     upwards at rest); ``gyro_radps`` angular rate in rad/s; ``mag_ut`` magnetic flux density in
     µT, NaN where the magnetometer gave no sample; ``mts_ut`` the four MTS magnetometers
-    (+x, −x, +y, −y) in µT, shape (N, 4, 3), NaN where no MTS sample falls on a row.
+    (+x, −x, +y, −y) in µT, shape (N, 4, 3), NaN where no MTS sample falls on a row;
+    ``hand_imu`` an optional IMU rigidly on the MTS (N, 6): specific force (m/s², 3) then
+    angular rate (rad/s, 3) in the MTS frame, NaN where it gave no sample (on the MTS's rows).
     """
 
     t_s: FloatArray
@@ -29,6 +31,7 @@ class Samples:
     gyro_radps: FloatArray
     mag_ut: FloatArray | None = None
     mts_ut: FloatArray | None = None
+    hand_imu: FloatArray | None = None
 
     def __post_init__(self) -> None:
         n = self.t_s.shape[0]
@@ -40,6 +43,8 @@ class Samples:
                 raise ValueError(f"{name} must have shape ({n}, 3), got {arr.shape}")
         if self.mts_ut is not None and self.mts_ut.shape != (n, 4, 3):
             raise ValueError(f"mts_ut must have shape ({n}, 4, 3), got {self.mts_ut.shape}")
+        if self.hand_imu is not None and self.hand_imu.shape != (n, 6):
+            raise ValueError(f"hand_imu must have shape ({n}, 6), got {self.hand_imu.shape}")
 
     def __len__(self) -> int:
         return int(self.t_s.shape[0])
@@ -52,6 +57,7 @@ class Samples:
             self.gyro_radps[start:stop],
             None if self.mag_ut is None else self.mag_ut[start:stop],
             None if self.mts_ut is None else self.mts_ut[start:stop],
+            None if self.hand_imu is None else self.hand_imu[start:stop],
         )
 
     @staticmethod
@@ -78,6 +84,7 @@ class Samples:
             np.concatenate([b.gyro_radps for b in blocks], axis=0),
             cat("mag_ut", (3,)),
             cat("mts_ut", (4, 3)),
+            cat("hand_imu", (6,)),
         )
 
     @staticmethod

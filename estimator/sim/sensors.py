@@ -255,6 +255,61 @@ GX5_25 = SensorSuite(
 SUITES: dict[str, SensorSuite] = {"prototype": PROTOTYPE, "gx5": GX5_25}
 """Sensor suites by the name the CLI takes (``--sensors``)."""
 
+# ---------------------------------------------------------------- an IMU on the MTS (optional)
+
+
+@dataclass(frozen=True)
+class HandImuProfile:
+    """A 6-axis IMU soldered onto the MTS board (the thesis's first item of future work, ch. 5),
+    read with the MTS at its rate, at the MTS's centre (no lever arm)."""
+
+    accel: TriadProfile
+    gyro: TriadProfile
+    mount_rotation_rad: float = 1.0 * DEG
+    """1-sigma of each angle of the chip's fixed rotation against the MTS frame (a breakout
+    soldered by hand, as the MTS's relative rotations; assumed). Nothing removes it: it is
+    a constant tilt error of whatever attitude the IMU gives."""
+
+    def ideal(self) -> HandImuProfile:
+        return replace(self, accel=self.accel.ideal(), gyro=self.gyro.ideal(),
+                       mount_rotation_rad=0.0)  # fmt: skip
+
+
+# InvenSense MPU-6050 (the GY-521 breakout: the GY-85's hobby class), Product Specification
+# PS-MPU-6000A-00 rev. 3.4, read at the MTS's 50 Hz with DLPF_CFG = 4 (accel 21 Hz, gyro 20 Hz).
+MPU6050_ACCEL = TriadProfile(
+    name="MPU-6050 accelerometer",
+    rate_hz=BMC050_MAG.rate_hz,
+    noise_density=(400e-6 * G,) * 3,  # noise power spectral density 400 µg/√Hz
+    bandwidth_hz=21.0,
+    # Zero-G initial calibration tolerance ±50 mg x/y, ±80 mg z, taken as 3 sigma (~1° of tilt).
+    turn_on_bias=(0.05 * G / 3, 0.05 * G / 3, 0.08 * G / 3),
+    # Assumed: zero-G change ±35 mg over 0–70 °C (0.5 mg/°C) and a hand warming the board by
+    # about a degree over minutes.
+    bias_random_walk=3e-5 * G,
+    scale_error=0.01,  # sensitivity initial calibration tolerance ±3 %, 3 sigma
+    misalignment_rad=0.02 / 3,  # cross-axis sensitivity ±2 %
+    range_=2.0 * G,  # AFS_SEL = 0: ±2 g (a hand stays well inside)
+    resolution=G / 16384.0,  # 16384 LSB/g
+    bias_instability=0.1e-3 * G,  # assumed: the datasheet gives none; consumer MEMS ~0.1 mg
+)
+MPU6050_GYRO = TriadProfile(
+    name="MPU-6050 gyroscope",
+    rate_hz=BMC050_MAG.rate_hz,
+    noise_density=(0.005 * DEG,) * 3,  # rate noise spectral density 0.005 °/s/√Hz
+    bandwidth_hz=20.0,
+    turn_on_bias=(20.0 * DEG / 3,) * 3,  # initial ZRO tolerance ±20 °/s, 3 sigma
+    bias_random_walk=0.02 * DEG,  # assumed, as the ITG-3205's; ZRO ±20 °/s over −40…85 °C
+    scale_error=0.01,  # sensitivity scale factor tolerance ±3 %, 3 sigma
+    misalignment_rad=0.02 / 3,  # cross-axis sensitivity ±2 %
+    range_=250.0 * DEG,  # FS_SEL = 0: ±250 °/s
+    resolution=DEG / 131.0,  # 131 LSB per °/s
+    bias_instability=0.01 * DEG,  # assumed: none in the datasheet; tens of °/h in this class
+    bias_correlation_s=100.0,
+)
+MPU6050 = HandImuProfile(MPU6050_ACCEL, MPU6050_GYRO)
+"""The default hand IMU (``simulate_walk(..., hand_imu=MPU6050)``); off unless asked for."""
+
 
 # ---------------------------------------------------------------- applying the errors
 

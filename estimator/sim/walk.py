@@ -29,8 +29,15 @@ from estimator.sim.gait import (
     plan_walk,
     quat_matrix,
 )
+from estimator.sim.hand_imu import (
+    HandImuErrors,
+    draw_hand_imu_errors,
+    hand_motion,
+    measure_hand_imu,
+)
 from estimator.sim.sensors import (
     SUITES,
+    HandImuProfile,
     MtsErrors,
     MtsProfile,
     SensorSuite,
@@ -85,6 +92,9 @@ class SimulatedWalk:
     mts_errors: MtsErrors | None = None
     """The MTS's drawn sensor errors (what a calibration of that device would find), for
     :func:`mts_calibration_recordings`; None without an MTS."""
+    hand_imu_errors: HandImuErrors | None = None
+    """The hand IMU's drawn errors (for :func:`~estimator.sim.hand_imu.
+    hand_imu_calibration_recordings`); None without one."""
 
     def to_estimator_frame(self, xyz_m: FloatArray) -> FloatArray:
         """Floor-frame positions (N, 3) in the estimator's output frame (origin at the IMU's
@@ -136,13 +146,16 @@ def simulate_walk(
     gravity_mps2: float = STANDARD_GRAVITY_MPS2,
     with_mts: bool = True,
     survey: bool = False,
+    hand_imu: HandImuProfile | None = None,
 ) -> SimulatedWalk:
     """One walk along ``route`` of ``building``, deterministic for ``seed``.
 
     ``noiseless`` uses ideal sensors (no noise, bias, scale, misalignment, saturation,
     quantisation, jitter or dropped rows) and no standing sway: the estimator should then
     reproduce the truth (the frames-and-signs check). The gait for a seed is the same with and
-    without noise.
+    without noise. ``hand_imu`` (e.g. :data:`~estimator.sim.sensors.MPU6050`) adds an IMU on
+    the MTS, read with it (``Samples.hand_imu`` on the MTS's rows); it draws from its own
+    random stream, so every other reading of a seeded walk is the same with it and without.
     """
     if warmup_s < 1.5:
         raise ValueError("warmup_s must be at least 1.5 s (the estimator calibrates on it)")
@@ -189,6 +202,8 @@ def simulate_walk(
         mag[rows] = m
 
     mts = None
+    hand = None
+    hand_errors: HandImuErrors | None = None
     mts_errors: MtsErrors | None = None
     mts_t = np.zeros(0)
     centre = np.zeros((0, 3))
@@ -208,6 +223,13 @@ def simulate_walk(
         mts = np.full((n, 4, 3), np.nan)
         rows = np.clip(np.searchsorted(t_true, mts_t), 0, n - 1)
         mts[rows] = readings
+        if hand_imu is not None:
+            hp = hand_imu.ideal() if noiseless else hand_imu
+            hand_rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(6)[5])
+            motion = hand_motion(plan, mts_t, gravity_mps2)
+            hand_errors = draw_hand_imu_errors(hp, hand_rng)
+            hand = np.full((n, 6), np.nan)
+            hand[rows] = measure_hand_imu(hp, motion, mts_t, hand_rng, hand_errors)
 
     # Footfalls: compare inside each stance, 60 % of the way through its flat part.
     ff_t = plan.footfall_t_s
@@ -225,7 +247,7 @@ def simulate_walk(
         mts_centre_m=centre, mts_orientation=q_hand, mts_field_ut=b_c, mts_gradient_ut_per_m=g_c,
         estimator_origin_m=st.position_m[0].copy(), estimator_yaw_rad=yaw0, distance_m=distance,
     )  # fmt: skip
-    samples = Samples(t_rec, accel, gyro, mag, mts)
+    samples = Samples(t_rec, accel, gyro, mag, mts, hand)
 
     marks: tuple[tuple[str, float], ...] = ()
     if survey:
@@ -258,6 +280,9 @@ def simulate_walk(
             "mag": None if suite.mag is None else suite.mag.rate_hz,
             "mts": None if suite.mts is None or not with_mts else suite.mts.magnetometer.rate_hz,
         },
+        **({} if hand is None or hand_imu is None else {"hand_imu": {
+            "accel": hand_imu.accel.name, "gyro": hand_imu.gyro.name,
+            "frame": "MTS", "columns": "hax hay haz hgx hgy hgz"}}),
         "distance_m": round(distance, 4),
         "duration_s": round(plan.duration_s, 4),
         "route_length_m": round(rp.length_m, 4),
@@ -270,7 +295,7 @@ def simulate_walk(
     if survey:
         meta["marks"] = [{"node": nid, "name": building.node(nid).name, "t": round(t, 4)}
                          for nid, t in marks]  # fmt: skip
-    return SimulatedWalk(samples, truth, plan, meta, marks, mts_errors)
+    return SimulatedWalk(samples, truth, plan, meta, marks, mts_errors, hand_errors)
 
 
 def mts_calibration_recordings(

@@ -21,6 +21,8 @@ FORMAT = "lodestone-recording/1"
 IMU_COLUMNS = ["t", "ax", "ay", "az", "gx", "gy", "gz"]
 MAG_COLUMNS = ["mx", "my", "mz"]
 MTS_COLUMNS = [f"b{i}{c}" for i in range(1, 5) for c in "xyz"]
+HAND_IMU_COLUMNS = ["hax", "hay", "haz", "hgx", "hgy", "hgz"]
+"""Optional extension: an IMU on the MTS (m/s², rad/s, MTS frame), empty where no sample."""
 
 # Plausibility limits used to catch wrong units (g instead of m/s², deg/s instead of rad/s, G or
 # nT instead of µT). A foot can see 16 g and 2000 deg/s; beyond these the unit must be wrong.
@@ -157,6 +159,24 @@ def read_recording(path: str | Path) -> Recording:
                 )
             _check_magnitude(path, flat, tuple(MTS_COLUMNS), MAX_MAG_UT, "µT")
             mts = flat.reshape(-1, 4, 3)
+    hand = None
+    if any(c in col for c in HAND_IMU_COLUMNS):
+        absent = [c for c in HAND_IMU_COLUMNS if c not in col]
+        if absent:
+            raise _fail(path, 1, None, f"hand IMU column(s) {', '.join(absent)} missing "
+                        f"(all of {' '.join(HAND_IMU_COLUMNS)} or none)")  # fmt: skip
+        flat = np.stack([column(c, True) for c in HAND_IMU_COLUMNS], axis=1)
+        if not np.isnan(flat).all():
+            partial = np.isnan(flat).any(axis=1) & ~np.isnan(flat).all(axis=1)
+            if partial.any():
+                raise _fail(
+                    path, int(np.flatnonzero(partial)[0]) + 2, "hax", "partly empty hand IMU row"
+                )
+            _check_magnitude(path, flat[:, :3], tuple(HAND_IMU_COLUMNS[:3]), MAX_ACCEL_MPS2, "m/s²")
+            _check_magnitude(
+                path, flat[:, 3:], tuple(HAND_IMU_COLUMNS[3:]), MAX_GYRO_RADPS, "rad/s"
+            )
+            hand = flat
     meta_path = path.with_name(path.name.removesuffix(".csv") + ".meta.json")
     meta: dict[str, Any] = {}
     if meta_path.exists():
@@ -170,7 +190,7 @@ def read_recording(path: str | Path) -> Recording:
     truth = read_truth(truth_path) if truth_path.exists() else None
     return Recording(
         name=path.name.removesuffix(".csv"),
-        samples=Samples(t, acc, gyr, mag, mts),
+        samples=Samples(t, acc, gyr, mag, mts, hand),
         truth=truth,
         meta=meta,
         source=str(path),
@@ -234,6 +254,9 @@ def write_recording(path: str | Path, rec: Samples, meta: dict[str, Any] | None 
     if rec.mts_ut is not None:
         header += MTS_COLUMNS
         blocks.append(rec.mts_ut.reshape(-1, 12))
+    if rec.hand_imu is not None:
+        header += HAND_IMU_COLUMNS
+        blocks.append(rec.hand_imu)
     table = np.concatenate(blocks, axis=1)
     with path.open("w", newline="") as f:
         f.write(",".join(header) + "\n")
