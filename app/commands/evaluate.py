@@ -34,10 +34,12 @@ def register(sub: Any) -> None:
     p.add_argument("--no-ablation", action="store_true", help="skip the ablation table")
     p.add_argument("--write-docs", type=Path, metavar="MD", help="also write the tables to MD")
     p.add_argument(
-        "--suite", choices=("imu", "kok", "sim", "guidance"), default="imu",
+        "--suite", choices=("imu", "kok", "sim", "guidance", "mts-attitude"), default="imu",
         help="imu (default): the foot-IMU recordings; kok: magnetic map matching on Kok et al.'s "
         "walks, against the plain subsequence-DTW anchor; sim: full fusion (IMU + MTS + map) on "
-        "the simulated demo building's routes R1-R3, four trials each; guidance: turn-by-turn "
+        "the simulated demo building's routes R1-R3, four trials each; mts-attitude: the MTS's "
+        "orientation: the foot (thesis), the walking direction (default) or an IMU on the MTS, "
+        "on the sim suite's walks; guidance: turn-by-turn "
         "guidance on those fused poses (and a wrong turn, a turn back), measured against the "
         "true position",
     )  # fmt: skip
@@ -66,6 +68,10 @@ def run(args: argparse.Namespace) -> int:
         from app.sim_suite import run_sim_command
 
         return run_sim_command(args)
+    if args.suite == "mts-attitude":
+        from app.mts_attitude_suite import run_mts_attitude_command
+
+        return run_mts_attitude_command(args)
     if args.suite == "guidance":
         from app.guidance_suite import run_guidance_command
 
