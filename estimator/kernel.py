@@ -107,7 +107,8 @@ S_STILL_T0 = 24
 S_BIAS_W = 25
 S_BIAS_UPDATES = 26
 S_LEVELLED = 27
-N_SC = 28
+S_DRIFT_SUM = 28
+N_SC = 29
 
 
 @jit
@@ -787,6 +788,9 @@ def process(
             )  # fmt: skip
         # Close the swing at row j (k2): drift removal (Eq. 13b) and positions (Eq. 14).
         start_at_rest = v_seg[0] == 0.0 and v_seg[1] == 0.0 and v_seg[2] == 0.0
+        if rest:
+            # The velocity drift this stance removes (Eq. 13b's v̂(k2)), for the diagnostics.
+            sc[S_DRIFT_SUM] += math.sqrt(sw_v[j, 0] ** 2 + sw_v[j, 1] ** 2 + sw_v[j, 2] ** 2)
         length = correct_swing(sw_t, sw_dt, sw_v, j + 1, sc[S_T_K1], p, v_seg, rest, tmp_v, tmp_p)
         if rest and start_at_rest and par[P_LEVEL_MAX] > 0.0:
             dz = level_swing(sw_t, tmp_v, tmp_p, j + 1, sc[S_T_K1], p[2], par[P_LEVEL_MAX])

@@ -249,6 +249,7 @@ class Estimator:
                 },
                 gyro_bias_updates=float(sc[K.S_BIAS_UPDATES]),
                 swings_levelled=float(sc[K.S_LEVELLED]),
+                mean_swing_drift_mps=float(sc[K.S_DRIFT_SUM] / max(sc[K.S_SWINGS], 1.0)),
                 distance_m=float(sc[K.S_DIST]),
             )
         return d
