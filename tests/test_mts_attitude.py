@@ -300,3 +300,16 @@ def test_imu_mode_streams_and_restores_bit_for_bit() -> None:
     np.testing.assert_array_equal(fe.hand_ahrs.calibration.as_array(), hc.as_array())
     for name in _FIELDS:
         np.testing.assert_array_equal(getattr(got, name), getattr(whole, name), name)
+
+
+def test_sim_walk_cli_writes_the_hand_imu_columns(tmp_path: Path) -> None:
+    from app.cli import main
+
+    assert main(["sim", "walk", "--route", "R2", "--seed", "3", "--hand-imu",
+                 "--out", str(tmp_path), "--name", "h"]) == 0  # fmt: skip
+    rec = read_recording(tmp_path / "h.csv")
+    assert rec.samples.hand_imu is not None and rec.samples.mts_ut is not None
+    assert rec.meta["hand_imu"]["gyro"] == "MPU-6050 gyroscope"
+    h = rec.samples.hand_imu[np.isfinite(rec.samples.hand_imu[:, 0])]
+    # At rest in the warm-up the accelerometer reads about 1 g.
+    assert abs(float(np.linalg.norm(h[:20, :3].mean(axis=0))) - STANDARD_GRAVITY_MPS2) < 0.5

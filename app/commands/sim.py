@@ -25,7 +25,7 @@ from estimator.evaluate import apply_rotation_z, errors_against_footfalls, fit_r
 from estimator.sim.building import BUILDINGS, Building, Route
 from estimator.sim.gait import PROFILES, quat_matrix
 from estimator.sim.realism import gait_statistics, magnetic_statistics
-from estimator.sim.sensors import SUITES
+from estimator.sim.sensors import MPU6050, SUITES
 from estimator.sim.walk import SimulatedWalk, simulate_survey, simulate_walk
 from maps.formats.datasets import FOOT_IMU_RECORDINGS, MAGNETIC_WALKS, recordings_dir
 from maps.formats.public import read_kok
@@ -48,6 +48,8 @@ def register(sub: Any) -> None:
         q.add_argument("--sensors", default="prototype", choices=sorted(SUITES))
         if name == "walk":
             q.add_argument("--profile", default="typical", choices=sorted(PROFILES))
+            q.add_argument("--hand-imu", action="store_true",
+                           help="add an MPU-6050-class IMU on the MTS (hax ... hgz)")  # fmt: skip
         q.add_argument("--speed", type=float, default=None, help="cruising speed, m/s")
         q.add_argument("--noiseless", action="store_true", help="ideal sensors (frames check)")
         q.add_argument("--out", type=Path, required=True, help="output directory")
@@ -97,7 +99,8 @@ def write_walk(w: SimulatedWalk, out: Path, name: str) -> Path:
 def run_walk(args: argparse.Namespace) -> int:
     b = _building(args.building)
     w = simulate_walk(b, args.route, args.profile, args.seed, args.sensors,
-                      noiseless=args.noiseless, speed_mps=args.speed)  # fmt: skip
+                      noiseless=args.noiseless, speed_mps=args.speed,
+                      hand_imu=MPU6050 if args.hand_imu else None)  # fmt: skip
     name = args.name or f"{args.building}_{args.route}_{args.profile}_{args.sensors}_s{args.seed}"
     path = write_walk(w, args.out, name)
     print(f"wrote {path} ({len(w.samples)} rows, {w.truth.distance_m:.1f} m, "
