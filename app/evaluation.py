@@ -97,7 +97,8 @@ def ablation_variants(base: EstimatorSettings) -> list[tuple[str, EstimatorSetti
     defaults with an option they leave off (measured, not adopted).
     """
     thesis_stance = replace(base.stance, detector="threshold", max_airborne_s=0.0)
-    first_row_rest = replace(base.zupt, rest_at_stillest=False)
+    tilt_at_rests = replace(base.zupt, tilt_from_drift=False)
+    first_row_rest = replace(tilt_at_rests, rest_at_stillest=False)
     unlevelled = replace(first_row_rest, level_max_rise_m=0.0)
     no_tilt = replace(unlevelled, tilt_correction=False)
     no_corr = replace(base.orientation, gravity_correction=False)
@@ -126,6 +127,8 @@ def ablation_variants(base: EstimatorSettings) -> list[tuple[str, EstimatorSetti
         ("  + level-floor constraint per stride",
          thesis.with_(orientation=raw_corr, stance=recovering, zupt=first_row_rest)),
         ("  + zero velocity at the stillest row",
+         thesis.with_(orientation=raw_corr, stance=recovering, zupt=tilt_at_rests)),
+        ("  + mid-swing tilt from the drift",
          thesis.with_(orientation=raw_corr, stance=recovering, zupt=base.zupt)),
     ]  # fmt: skip
     rows.append(("defaults", base))

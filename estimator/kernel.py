@@ -76,7 +76,8 @@ P_BIAS_MEMORY = 36
 P_LEVEL_MAX = 37
 P_STILL_SPREAD = 38
 P_REST_STILLEST = 39
-N_PAR = 40
+P_TILT_PROFILE = 40
+N_PAR = 41
 
 # Indices into the scalar state ``sc``.
 S_T_PREV = 0
@@ -323,6 +324,7 @@ def _remove_tilt_drift(
     q: FloatArray,
     g: float,
     max_angle_rad: float,
+    profile: bool,
 ) -> None:
     """Attitude drift removal over a swing, the rotational twin of Eq. 13b (ours).
 
@@ -349,10 +351,13 @@ def _remove_tilt_drift(
     ux, uy, uz = ux / un, uy / un, uz / un
     s = math.hypot(ux, uy)
     angle = math.atan2(s, uz)
-    if s < 1e-12 or angle > max_angle_rad:
+    if angle > max_angle_rad:
         return
     # Rotation taking the measured up (in the estimated floor frame) onto +z: axis u × e_z.
-    phi = np.array([uy / s * angle, -ux / s * angle, 0.0])
+    phi = np.zeros(3)
+    if s > 1e-12:
+        phi[0] = uy / s * angle
+        phi[1] = -ux / s * angle
     # Gyro errors grow with rotation (scale factor, and a saturated axis during the fastest
     # part of the swing) more than with time: spread the correction by the angle turned.
     total = 0.0
@@ -377,6 +382,41 @@ def _remove_tilt_drift(
         sw_v[r, 0] = vx
         sw_v[r, 1] = vy
         sw_v[r, 2] = vz
+    if profile:
+        # The horizontal velocity drift left at the rest is put down to a tilt error ψ(t) =
+        # b h(t) in mid-swing, which the accelerometer cannot see at either rest: h = 4 f (1 − f)
+        # on the angle-turned fraction f vanishes at both. Gravity leaks through it as
+        # g (ψ_y, −ψ_x), so the drift is g H (b_y, −b_x) with H = ∫ h dt: solve for b, take
+        # ψ out of the attitudes and integrate again (Eq. 13a). Eq. 13b then removes what is
+        # left (the vertical, and what the tilt cannot explain).
+        hsum = 0.0
+        done = 0.0
+        for r in range(j + 1):
+            done += sw_rate[r] * sw_dt[r]
+            f = done / total
+            hsum += 4.0 * f * (1.0 - f) * sw_dt[r]
+        if hsum > 1e-6:
+            by = vx / (g * hsum)
+            bx = -vy / (g * hsum)
+            if math.hypot(bx, by) < max_angle_rad:
+                vx, vy, vz = v_seg[0], v_seg[1], v_seg[2]
+                lx, ly, lz = a_k1[0], a_k1[1], a_k1[2]
+                done = 0.0
+                for r in range(j + 1):
+                    done += sw_rate[r] * sw_dt[r]
+                    f = done / total
+                    h = 4.0 * f * (1.0 - f)
+                    qr = sw_q[r]
+                    _rotate_by_small(qr, -bx * h, -by * h)
+                    ax, ay, az = rotate3(qr, sw_acc[r, 0], sw_acc[r, 1], sw_acc[r, 2])
+                    az -= g
+                    vx += 0.5 * (lx + ax) * sw_dt[r]
+                    vy += 0.5 * (ly + ay) * sw_dt[r]
+                    vz += 0.5 * (lz + az) * sw_dt[r]
+                    lx, ly, lz = ax, ay, az
+                    sw_v[r, 0] = vx
+                    sw_v[r, 1] = vy
+                    sw_v[r, 2] = vz
     c = qfrom_rotvec(phi)
     for r in range(j + 1, n_sw):
         sw_q[r] = qmul(c, sw_q[r])
@@ -784,7 +824,7 @@ def process(
         if rest and par[P_TILT] > 0.5:
             _remove_tilt_drift(
                 sw_t, sw_dt, sw_q, sw_acc, sw_rate, sw_v, j, n_sw, up_lo, up_hi, sc[S_T_K1],
-                v_seg, a_k1, q, g, par[P_TILT_MAX],
+                v_seg, a_k1, q, g, par[P_TILT_MAX], par[P_TILT_PROFILE] > 0.5,
             )  # fmt: skip
         # Close the swing at row j (k2): drift removal (Eq. 13b) and positions (Eq. 14).
         start_at_rest = v_seg[0] == 0.0 and v_seg[1] == 0.0 and v_seg[2] == 0.0

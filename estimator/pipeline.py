@@ -84,6 +84,7 @@ def _params(s: EstimatorSettings, ring: int) -> FloatArray:
     par[K.P_BIAS_MEMORY] = s.calibration.bias_memory_s
     par[K.P_LEVEL_MAX] = s.zupt.level_max_rise_m if s.zupt.enabled else 0.0
     par[K.P_REST_STILLEST] = float(s.zupt.rest_at_stillest)
+    par[K.P_TILT_PROFILE] = float(s.zupt.tilt_from_drift)
     return par
 
 

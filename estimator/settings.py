@@ -144,6 +144,14 @@ class ZuptSettings:
     rows between join the swing. On the shared logs it lowers every figure (short_walk 0.162
     → 0.142 m, long_walk 0.265 → 0.244 m, SensorConnectData_31–35 0.61/0.46/0.37/2.77/3.25 →
     0.54/0.35/0.05/2.49/3.04 %)."""
+    tilt_from_drift: bool = True
+    """With ``tilt_correction``: put the horizontal velocity drift left at the rest down to a
+    mid-swing tilt error (zero at both rests, where the accelerometer sees none) and take it out
+    before Eq. 13b (see ``kernel._remove_tilt_drift``): gravity is the largest signal a tilt error
+    leaks. On the shared logs it lowers the drift Eq. 13b removes from 0.27–0.78 to 0.07–0.53
+    m/s and five figures of seven (short_walk 0.142 → 0.116 m, long_walk 0.244 → 0.157 m,
+    SensorConnectData_31/32/35 0.54/0.35/3.04 → 0.49/0.34/2.94 %); _33 and _34 rise (0.05 →
+    0.09 %, 2.49 → 2.65 %)."""
     tilt_correction_max_rad: float = 0.2
     """A larger apparent tilt error is not a drift but a bad stance: leave the swing as it is."""
     level_max_rise_m: float = 0.05

@@ -35,7 +35,7 @@ def _final_percent(name: str) -> float:
     return r.final_error_percent
 
 
-@pytest.mark.xfail(strict=True, reason="loop closure 0.142 m on short_walk, bar 0.082 m")
+@pytest.mark.xfail(strict=True, reason="loop closure 0.116 m on short_walk, bar 0.082 m")
 def test_short_walk_loop_closure() -> None:
     assert _loop("short_walk") <= 0.082
 
@@ -49,7 +49,7 @@ def test_sensorconnect_final_error_within_one_percent(n: int) -> None:
     assert _final_percent(f"SensorConnectData_{n}") <= 1.0
 
 
-@pytest.mark.xfail(strict=True, reason="2.5 % on SensorConnectData_34 (varying pace), bar 1 %")
+@pytest.mark.xfail(strict=True, reason="2.7 % on SensorConnectData_34 (varying pace), bar 1 %")
 def test_sensorconnect_34_final_error() -> None:
     assert _final_percent("SensorConnectData_34") <= 1.0
 
