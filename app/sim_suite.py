@@ -3,9 +3,10 @@
 For each of the three routes (R1–R3, after the thesis's 119, 98 and 105 m routes):
 
 * the **map** is built from a simulated *survey* walk (:func:`estimator.sim.walk.simulate_survey`,
-  its own seed): the surveyor's IMU track stretched edge by edge onto the route polyline
-  between the surveyor's checkpoint marks (:func:`estimator.survey.survey_map`). The map is
-  *not* the simulator's truth field;
+  its own seed): the surveyor's yaw-corrected IMU track placed on the route polyline by the
+  checkpoint marks and the route's straight lines, the MTS projected onto it
+  (:func:`estimator.survey.survey_map`, ``placement="track"``; an ablation row keeps the
+  distance stretched between marks, as before). The map is *not* the simulator's truth field;
 * **four trials** are walked with other seeds and walker profiles (typical, cane, brisk,
   typical), the thesis prototype's sensors (GY-85 foot IMU, BMC050-class MTS); every device's
   MTS is calibrated first from its own simulated calibration recordings (thesis 3.2, Eq. 31–35);
@@ -44,11 +45,15 @@ from estimator.sim.walk import (
     simulate_survey,
     simulate_walk,
 )
-from estimator.survey import survey_map
+from estimator.survey import Placement, survey_map
 
 ROUTES = ("R1", "R2", "R3")
 TRIAL_PROFILES = ("typical", "cane", "brisk", "typical")
 THESIS_MEAN_ERROR_M = {"R1": 0.092, "R2": 0.186, "R3": 0.058}
+SCALES = (0.88, 0.91, 0.94, 0.97, 1.0, 1.03, 1.06, 1.09, 1.12)
+"""Distance scales of the ablation's scale-search rows (``MatcherSettings.scales``): the foot
+IMU's distance is 0.98-1.12 of the true one on the suite's walks."""
+STRETCH_ROW = "defaults, survey stretched (before)"
 SENSORS = "prototype"
 
 
@@ -92,13 +97,19 @@ def device_calibration(walk: SimulatedWalk, seed: int = 7) -> MtsCalibration | N
 
 
 def route_map(
-    building: Building, route: str, seed: int, settings: FusionSettings | None = None
+    building: Building,
+    route: str,
+    seed: int,
+    settings: FusionSettings | None = None,
+    placement: Placement = "track",
 ) -> MagneticMap:
-    """The route's reference map from a simulated survey walk (see the module docstring)."""
+    """The route's reference map from a simulated survey walk (see the module docstring);
+    ``placement`` as :attr:`estimator.survey.SurveySettings.placement`."""
     rp = route_path(building, route)
     sv = simulate_survey(building, route, seed, SENSORS)
     return survey_map(sv.samples, [t for _, t in sv.marks], rp.xy_m, rp.node_arc_m, settings,
-                      device_calibration(sv), with_tensor=False)  # fmt: skip
+                      device_calibration(sv), with_tensor=False,
+                      placement=placement)  # fmt: skip
 
 
 def distance_to_polyline(xy: np.ndarray, poly: np.ndarray) -> np.ndarray:
@@ -154,6 +165,8 @@ def ablation_variants(base: FusionSettings) -> list[tuple[str, FusionSettings | 
     prior = replace(heading, prior_match=base.prior_match)
     scale = replace(prior, track_scale=base.track_scale)
     feats = replace(scale, matcher=base.matcher)
+    rotation = replace(base, matcher=replace(base.matcher, features="rotation_free"))
+    rot_scales = replace(rotation, matcher=replace(rotation.matcher, scales=SCALES))
     return [
         ("IMU only", None),
         ("IMU + MTS Kalman (thesis: foot attitude)", thesis),
@@ -164,8 +177,9 @@ def ablation_variants(base: FusionSettings) -> list[tuple[str, FusionSettings | 
         ("+ IMU distance scale from the matches", scale),
         (f"+ {base.matcher.features} features (defaults)", feats),
         ("+ snap to the mapped route", replace(feats, snap_to_map_m=0.5)),
-        ("defaults, rotation-free features instead",
-         replace(base, matcher=replace(base.matcher, features="rotation_free"))),
+        ("defaults, rotation-free features instead", rotation),
+        ("  … and distance scales 0.88-1.12 tried", rot_scales),
+        ("  … and cross-track 1-sigma 0.15 m", replace(rot_scales, cross_track_std_m=0.15)),
     ]  # fmt: skip
 
 
@@ -185,7 +199,10 @@ def run_suite(
     runs: list[SimRun] = []
     variants = ablation_variants(st) if ablation else []
     abl: dict[str, list[list[float]]] = {label: [] for label, _ in variants}
-    for ri, route in enumerate(routes):
+    if ablation:
+        abl[STRETCH_ROW] = []
+    for route in routes:
+        ri = ROUTES.index(route)
         mmap = route_map(b, route, 100 + ri, st)
         walks = [simulate_walk(b, route, TRIAL_PROFILES[k % len(TRIAL_PROFILES)],
                                trial_seed(route, k), SENSORS) for k in range(trials)]  # fmt: skip
@@ -199,6 +216,10 @@ def run_suite(
             else:
                 abl[label].append([evaluate_walk(w, mmap, v, k).mean_error_m
                                    for k, w in enumerate(walks)])  # fmt: skip
+        if ablation:  # the map placed as before (estimator/survey.py, SurveySettings.placement)
+            old = route_map(b, route, 100 + ri, st, placement="stretch")
+            abl[STRETCH_ROW].append([evaluate_walk(w, old, st, k).mean_error_m
+                                     for k, w in enumerate(walks)])  # fmt: skip
     table = [(label, [float(np.mean(x)) for x in per_route]) for label, per_route in abl.items()]
     return runs, table
 
@@ -255,10 +276,11 @@ def write_sim_docs(path: Path, runs: list[SimRun], table: list[tuple[str, list[f
         "## Full fusion on simulated walks (thesis 4.2, Table 5)", "",
         "Written by `lodestone evaluate --suite sim --write-docs docs/accuracy.md`.", "",
         "```", format_sim(runs, table), "```", "",
-        "Maps from simulated survey walks (the surveyor's IMU track stretched onto the route "
-        "between checkpoints), not from the simulator's field; four trials per route with other "
-        "seeds and walker profiles. Thesis figures (its routes of 119, 98, 105 m): 0.092, 0.186, "
-        "0.058 m; bars of issue 4: ≤ 0.10 m on each route, fused ≥ 5× better than IMU-only. "
+        "Maps from simulated survey walks (the surveyor's IMU track placed on the route by the "
+        "checkpoint marks and the route's straight lines), not from the simulator's field; "
+        "four trials per route with other seeds and walker profiles. Thesis figures (its "
+        "routes of 119, 98, 105 m): 0.092, 0.186, 0.058 m; bars of issue 4: ≤ 0.10 m on "
+        "each route, fused ≥ 5× better than IMU-only. "
         "The thesis's figures are distances from the reference route (it had no ground truth "
         "along it): compare them with 'to line m', not with 'fused m'.",
     ])  # fmt: skip

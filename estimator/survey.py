@@ -45,7 +45,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -55,6 +55,9 @@ from estimator.magmap import MagneticMap
 from estimator.mts import pack_gradient, rotate_field
 from estimator.mts_calibration import MtsCalibration
 from estimator.types import FloatArray, Samples
+
+Placement = Literal["stretch", "track"]
+"""How a survey's samples are placed along the plan (:attr:`SurveySettings.placement`)."""
 
 
 @dataclass(frozen=True)
@@ -90,6 +93,22 @@ class SurveySettings:
     turning back on the spot at 2–3 rad/s."""
     turn_window_s: float = 0.5
     """Time over which the yaw rate is taken."""
+    placement: Placement = "track"
+    """How a sample's arc along the chain is found (step 2). ``stretch``: the walked distance
+    stretched linearly between the marks. ``track``: the surveyor's yaw-corrected IMU track,
+    placed by a translation piecewise linear in time (knots at the marks) that puts its
+    straight parts on the plan's lines and the body on each node's bisector at its mark, and
+    the MTS (``mts_ahead_m`` along its yaw) projected onto the plan. A surveyor cuts a
+    corridor corner on a curve; projected onto the plan's sharp corner the MTS's arc jumps
+    ahead at the bisector, which stretching the distance cannot show (0.6 m behind after the
+    corner, decaying along the next stretch: tests/test_survey_placement.py). Falls back to
+    ``stretch`` when a stretch is no known edge."""
+    corner_clear_m: float = 1.5
+    """``track``: samples within this of a plan vertex that turns do not place the track
+    across (the surveyor is rounding the corner there, off both lines)."""
+    corner_mark_weight: float = 0.05
+    """``track``: weight of a mark at a corner (a node where the plan turns by more than 20°)
+    relative to one where it goes straight on."""
 
 
 @dataclass(frozen=True)
@@ -241,22 +260,132 @@ def body_arc_m(
     at the foot's arc from the stance's start to its end. (Interpolating from the middle of a
     2 s warm-up instead makes the body walk 0.4 m before the first step.)"""
     arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy_m[:, :2], axis=0).T))])
+    kt, rows = _body_knots(pose_t_s, stance, rest_s)
+    if kt.shape[0] < 2:
+        out: FloatArray = np.interp(t_s, pose_t_s, arc)
+        return out
+    out = np.interp(t_s, kt, np.maximum.accumulate(arc[rows]))
+    return out
+
+
+def _body_knots(
+    pose_t_s: FloatArray, stance: NDArray[np.bool_], rest_s: float
+) -> tuple[FloatArray, NDArray[np.intp]]:
+    """(times, pose rows) at which the body is over the foot's last stance position: every
+    stance's middle, or a long stance's (standing) start and end (``body_arc_m``)."""
     starts, ends = _stance_runs(stance)
     kt: list[float] = []
-    ks: list[float] = []
+    rows: list[int] = []
     for i0, i1 in zip(starts, ends, strict=True):
         t0, t1 = float(pose_t_s[i0]), float(pose_t_s[i1])
         if t1 - t0 > rest_s:
             kt += [t0, t1]
-            ks += [float(arc[i1]), float(arc[i1])]
+            rows += [int(i1), int(i1)]
         else:
             kt.append(0.5 * (t0 + t1))
-            ks.append(float(arc[i1]))
-    if len(kt) < 2:
-        out: FloatArray = np.interp(t_s, pose_t_s, arc)
-        return out
-    out = np.interp(t_s, np.array(kt), np.maximum.accumulate(np.array(ks)))
+            rows.append(int(i1))
+    return np.array(kt, dtype=np.float64), np.array(rows, dtype=np.intp)
+
+
+def _polyline_frame(xy_m: FloatArray, s_m: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Points (N, 2) and unit tangents (N, 2) of a polyline (K, 2) at arc lengths s."""
+    seg = np.diff(xy_m, axis=0)
+    L = np.linalg.norm(seg, axis=1)
+    arc = np.concatenate([[0.0], np.cumsum(L)])
+    k = np.clip(np.searchsorted(arc, s_m, side="right") - 1, 0, seg.shape[0] - 1)
+    tan = seg[k] / np.maximum(L[k], 1e-12)[:, None]
+    return polyline_at(xy_m, s_m), tan
+
+
+def _project_near(
+    xy_m: FloatArray, pts: FloatArray, near_m: FloatArray, half_m: float
+) -> FloatArray:
+    """Arc lengths (N,) of the nearest points of a polyline (K, 2) to pts (N, 2), each sought
+    within ±half_m of its own ``near_m`` (a route that passes a place twice)."""
+    a, seg = xy_m[:-1], np.diff(xy_m, axis=0)
+    L = np.linalg.norm(seg, axis=1)
+    arc0 = np.concatenate([[0.0], np.cumsum(L)])[:-1]
+    rel = pts[:, None, :] - a[None]
+    f = np.clip(np.einsum("nkj,kj->nk", rel, seg) / np.maximum(L * L, 1e-12), 0.0, 1.0)
+    s = arc0[None] + f * L[None]
+    s = np.clip(s, (near_m - half_m)[:, None], (near_m + half_m)[:, None])
+    s = np.clip(s, arc0[None], (arc0 + L)[None])  # stay on each segment
+    foot = a[None] + ((s - arc0[None]) / np.maximum(L, 1e-12)[None])[..., None] * seg[None]
+    d2 = np.sum((pts[:, None, :] - foot) ** 2, axis=2)
+    # Ties (a route turning back: both legs at one place) go to the arc nearer near_m.
+    d2 = d2 + (0.1 * (s - near_m[:, None])) ** 2
+    d2 = np.where(np.abs(s - near_m[:, None]) <= half_m + 1e-9, d2, np.inf)
+    k = np.argmin(d2, axis=1)
+    out: FloatArray = s[np.arange(pts.shape[0]), k]
+    bad = ~np.isfinite(d2[np.arange(pts.shape[0]), k])
+    out[bad] = near_m[bad]
     return out
+
+
+def _track_chain(
+    t: FloatArray,
+    c_body: FloatArray,
+    body_xy: FloatArray,
+    yaw: FloatArray,
+    mts_yaw: FloatArray,
+    tm: FloatArray,
+    chain_xy: FloatArray,
+    C: FloatArray,
+    st: SurveySettings,
+) -> FloatArray:
+    """The MTS's arc along the chain by the placed track (``SurveySettings.placement``):
+    ``c_body`` the stretched body arc (kept as the neighbourhood each projection is sought
+    in), ``body_xy`` (N, 2) the body in the IMU frame, ``yaw`` the correction to the floor,
+    ``mts_yaw`` the MTS's floor yaw, ``tm`` the mark times (the body at node k at tm[k])."""
+    N, K = t.shape[0], tm.shape[0]
+    c, s = np.cos(yaw[1:]), np.sin(yaw[1:])
+    dxy = np.diff(body_xy, axis=0)
+    inc = np.column_stack([c * dxy[:, 0] - s * dxy[:, 1], s * dxy[:, 0] + c * dxy[:, 1]])
+    P = np.vstack([np.zeros(2), np.cumsum(inc, axis=0)])  # the track up to a translation
+    # T(t) piecewise linear in time, knots T_k at the marks: hat-function weights W (N, K).
+    k = np.clip(np.searchsorted(tm, t, side="right") - 1, 0, K - 2)
+    f = np.clip((t - tm[k]) / np.maximum(tm[k + 1] - tm[k], 1e-9), 0.0, 1.0)
+    W = np.zeros((N, K))
+    W[np.arange(N), k] = 1.0 - f
+    W[np.arange(N), k + 1] += f
+    # Vertices of the plan that turn (> 20°): corners.
+    seg = np.diff(chain_xy, axis=0)
+    arcv = np.concatenate([[0.0], np.cumsum(np.linalg.norm(seg, axis=1))])
+    hd = np.arctan2(seg[:, 1], seg[:, 0])
+    turn = np.abs(np.angle(np.exp(1j * np.diff(hd))))
+    corners = arcv[1:-1][turn > math.radians(20.0)]
+    # (a) Across the line: the body on the plan where the plan is straight (every 5th sample).
+    far = np.ones(N, dtype=bool)
+    for cs in corners:
+        far &= np.abs(c_body - cs) > st.corner_clear_m
+    rows = np.flatnonzero(far)[::5]
+    a_xy, a_t = _polyline_frame(chain_xy, c_body[rows])
+    n = np.column_stack([-a_t[:, 1], a_t[:, 0]])
+    A1 = (W[rows][:, :, None] * n[:, None, :]).reshape(rows.shape[0], 2 * K)
+    b1 = np.sum(n * (a_xy - P[rows]), axis=1)
+    # (b) At mark k the body is on node k's bisector: along the mean of the legs' directions.
+    node_xy, _ = _polyline_frame(chain_xy, C)
+    _, t_in = _polyline_frame(chain_xy, np.maximum(C - 1e-6, 0.0))
+    _, t_out = _polyline_frame(chain_xy, np.minimum(C + 1e-6, arcv[-1]))
+    v = t_in + t_out
+    back = np.linalg.norm(v, axis=1) < 0.5  # turning back (> 150°): the way in
+    v[back] = t_in[back]
+    v /= np.maximum(np.linalg.norm(v, axis=1), 1e-12)[:, None]
+    Pm = np.column_stack([np.interp(tm, t, P[:, 0]), np.interp(tm, t, P[:, 1])])
+    A2 = np.zeros((K, 2 * K))
+    for j in range(K):
+        A2[j, 2 * j : 2 * j + 2] = v[j]
+    b2 = np.sum(v * (node_xy - Pm), axis=1)
+    # A mark outweighs the samples between, but at a corner the two lines already fix the
+    # track in both directions, and better than a hand's press (0.08 s σ): there it only helps.
+    w2 = np.full(K, 10.0 * math.sqrt(max(rows.shape[0], 1) / K))
+    w2[np.abs(np.sum(t_in * t_out, axis=1)) < math.cos(math.radians(20.0))] *= st.corner_mark_weight
+    A = np.vstack([A1, w2[:, None] * A2, 1e-3 * np.eye(2 * K)])  # (tiny ridge: solvable)
+    b = np.concatenate([b1, w2 * b2, np.zeros(2 * K)])
+    T = np.linalg.lstsq(A, b, rcond=None)[0].reshape(K, 2)
+    body = P + W @ T
+    mts = body + st.mts_ahead_m * np.column_stack([np.cos(mts_yaw), np.sin(mts_yaw)])
+    return _project_near(chain_xy, mts, c_body + st.mts_ahead_m, 1.5)
 
 
 def _stride_yaw(
@@ -388,7 +517,15 @@ def align_survey(
     span = np.minimum(t + half_w, t[-1]) - np.maximum(t - half_w, t[0])
     rate = np.abs(hi - lo) / np.maximum(span, 1e-9)
     usable = rate <= st.max_turn_rate_radps
-    return AlignedSurvey(t, c_body + st.mts_ahead_m, B_f, pack_gradient(G_f), q_f, usable, C,
+    chain = c_body + st.mts_ahead_m
+    if st.placement == "track" and all(p is not None for p in stretches):
+        kt, krows = _body_knots(poses.t_s, poses.stance, st.rest_s)
+        if kt.shape[0] >= 2:
+            body_xy = np.column_stack([np.interp(t, kt, xy_imu[krows, j]) for j in range(2)])
+            chain_xy = np.concatenate([stretches[0], *[p[1:] for p in stretches[1:]
+                                                       if p is not None]])  # fmt: skip
+            chain = _track_chain(t, c_body, body_xy, yaw, mts_yaw, tm, chain_xy, C, st)
+    return AlignedSurvey(t, chain, B_f, pack_gradient(G_f), q_f, usable, C,
                          scale)  # fmt: skip
 
 
@@ -570,11 +707,13 @@ def survey_map(
     mts_calibration: MtsCalibration | None = None,
     spacing_m: float = 0.1,
     with_tensor: bool = True,
+    placement: Placement = "track",
 ) -> MagneticMap:
     """The route map of :func:`survey_route` with the default :class:`SurveySettings` but for
-    the estimator's ``settings`` and ``spacing_m``; ``with_tensor`` False leaves G out (NaN),
-    as for a map matched on B alone."""
-    st = SurveySettings(fusion=settings or FusionSettings(), spacing_m=spacing_m)
+    the estimator's ``settings``, ``spacing_m`` and ``placement``; ``with_tensor`` False leaves
+    G out (NaN), as for a map matched on B alone."""
+    st = SurveySettings(fusion=settings or FusionSettings(), spacing_m=spacing_m,
+                        placement=placement)  # fmt: skip
     m = survey_route(samples, mark_t_s, route_xy_m, node_arc_m, st, mts_calibration).map
     if with_tensor:
         return m
