@@ -4,6 +4,7 @@ unknown start, refusal of ambiguous matches) and the Table 2 position filter."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -293,3 +294,41 @@ def test_respect_segments_keeps_alignments_off_a_join() -> None:
     assert results[False].accepted and results[False].mean_cost < 0.1  # fits across the join
     assert results[True].mean_cost > 5 * results[False].mean_cost  # no alignment crosses it
     assert not results[True].accepted or abs(results[True].xy_m[0] - 2.0) > 1.0
+
+
+def test_distance_scales_absorb_a_short_imu_distance() -> None:
+    """A foot IMU that reports 90 % of the distance walked (the suite's walks: 0.98–1.12 of the
+    true one): with a rigid 8 m window (band 0, as the fusion) the misfit at the window's start
+    is 0.8 m; trying the scales 0.88–1.12 finds 1/0.9 and the place. Without them the matches
+    are poorer and further off."""
+    mmap = _map()
+    pos, B, G, q = _walk(4.0, 36.0, 0.11, 7, lateral_m=0.05)
+    feats = oriented_features(B, G)
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pos[:, :2], axis=0), axis=1))])
+    rigid = MatcherSettings(window_m=8.0, min_window_m=8.0, band_m=0.0)
+    scales = (0.88, 0.91, 0.94, 0.97, 1.0, 1.03, 1.06, 1.09, 1.12)
+    out = {}
+    for label, st in (("fixed", rigid), ("scales", replace(rigid, scales=scales))):
+        m_ = MapMatcher(st, mmap)
+        res = []
+        for i in range(pos.shape[0]):
+            m = m_.update(0.9 * float(arc[i]), feats[i])
+            if m is not None:
+                res.append((float(np.linalg.norm(m.xy_m - pos[i, :2])), m))
+        out[label] = res
+    fixed = [(e, m) for e, m in out["fixed"] if m.accepted]
+    found = [(e, m) for e, m in out["scales"] if m.accepted]
+    assert len(found) >= 0.9 * len(out["scales"])
+    errors = np.array([e for e, _ in found])
+    assert np.median(errors) < 0.15 and errors.max() < 0.5, errors
+    assert np.median([m.scale for _, m in found]) == pytest.approx(1 / 0.9, abs=0.02)
+    cost_fixed = np.median([m.mean_cost for _, m in out["fixed"]])
+    cost_scales = np.median([m.mean_cost for _, m in out["scales"]])
+    print(f"fixed: {len(fixed)}/{len(out['fixed'])} accepted, median cost {cost_fixed:.3f}, "
+          f"median error {np.median([e for e, _ in fixed]) if fixed else math.nan:.3f} m; "
+          f"scales: {len(found)}/{len(out['scales'])}, cost {cost_scales:.3f}, "
+          f"error {np.median(errors):.3f} m")  # fmt: skip
+    assert cost_scales < 0.5 * cost_fixed, (cost_scales, cost_fixed)
+    assert not fixed or np.median([e for e, _ in fixed]) > np.median(errors)
+    with pytest.raises(ValueError, match="scales"):
+        MapMatcher(replace(rigid, scales=()), mmap)
