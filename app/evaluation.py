@@ -96,7 +96,8 @@ def ablation_variants(base: EstimatorSettings) -> list[tuple[str, EstimatorSetti
     indoors it made the heading worse) and add one change each. Then the defaults, and the
     defaults with an option they leave off (measured, not adopted).
     """
-    thesis_stance = replace(base.stance, detector="threshold", max_airborne_s=0.0)
+    ungated = replace(base.stance, max_implied_tilt_rad=math.inf)
+    thesis_stance = replace(ungated, detector="threshold", max_airborne_s=0.0)
     tilt_at_rests = replace(base.zupt, tilt_from_drift=False)
     first_row_rest = replace(tilt_at_rests, rest_at_stillest=False)
     unlevelled = replace(first_row_rest, level_max_rise_m=0.0)
@@ -105,9 +106,10 @@ def ablation_variants(base: EstimatorSettings) -> list[tuple[str, EstimatorSetti
     raw_corr = replace(base.orientation, use_lowpass=False)
     lp_corr = replace(base.orientation, use_lowpass=True)
     mag_on = replace(base.heading, enabled=True)
-    fixed_shoe = replace(base.stance, detector="shoe", shoe_adaptive=False, max_airborne_s=0.0)
-    adaptive_shoe = replace(base.stance, detector="shoe", shoe_adaptive=True, max_airborne_s=0.0)
+    fixed_shoe = replace(ungated, detector="shoe", shoe_adaptive=False, max_airborne_s=0.0)
+    adaptive_shoe = replace(ungated, detector="shoe", shoe_adaptive=True, max_airborne_s=0.0)
     recovering = replace(adaptive_shoe, max_airborne_s=base.stance.max_airborne_s)
+    gated = replace(recovering, max_implied_tilt_rad=base.stance.max_implied_tilt_rad)
     thesis = base.with_(stance=thesis_stance, zupt=no_tilt)
     rows: list[tuple[str, EstimatorSettings]] = [
         ("integration, no ZUPT",
@@ -130,6 +132,8 @@ def ablation_variants(base: EstimatorSettings) -> list[tuple[str, EstimatorSetti
          thesis.with_(orientation=raw_corr, stance=recovering, zupt=tilt_at_rests)),
         ("  + mid-swing tilt from the drift",
          thesis.with_(orientation=raw_corr, stance=recovering, zupt=base.zupt)),
+        ("  + implied-tilt gate on brief stances",
+         thesis.with_(orientation=raw_corr, stance=gated, zupt=base.zupt)),
     ]  # fmt: skip
     rows.append(("defaults", base))
     learning = replace(base.calibration, online_gyro_bias=True)

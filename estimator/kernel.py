@@ -77,7 +77,8 @@ P_LEVEL_MAX = 37
 P_STILL_SPREAD = 38
 P_REST_STILLEST = 39
 P_TILT_PROFILE = 40
-N_PAR = 41
+P_MAX_TILT_IMPLIED = 41
+N_PAR = 42
 
 # Indices into the scalar state ``sc``.
 S_T_PREV = 0
@@ -215,6 +216,29 @@ def _learn_gyro_bias(
     gb[1] += k * (w_raw[1] - gb[1])
     gb[2] += k * (w_raw[2] - gb[2])
     sc[S_BIAS_UPDATES] += 1.0
+
+
+@jit
+def _implied_tilt(
+    sw_rate: FloatArray, sw_dt: FloatArray, sw_v: FloatArray, jr: int, g: float
+) -> float:
+    """The mid-swing tilt error (rad) that would explain the horizontal velocity the swing shows
+    at row jr as gravity leaking through it (the model of ``zupt.tilt_from_drift``:
+    |v_h| = g b H, H = ∫ 4f(1−f) dt on the angle-turned fraction f), or inf for no swing."""
+    total = 0.0
+    for r in range(jr + 1):
+        total += sw_rate[r] * sw_dt[r]
+    if total <= 0.0:
+        return math.inf
+    hsum = 0.0
+    done = 0.0
+    for r in range(jr + 1):
+        done += sw_rate[r] * sw_dt[r]
+        f = done / total
+        hsum += 4.0 * f * (1.0 - f) * sw_dt[r]
+    if hsum <= 0.0:
+        return math.inf
+    return math.hypot(sw_v[jr, 0], sw_v[jr, 1]) / (g * hsum)
 
 
 @jit
@@ -797,9 +821,14 @@ def process(
         if confirmed and not sure:
             # The integrated velocity drifts by little over one swing: a foot that the inertial
             # solution sees moving fast is still in the air, however still it looks (late swing).
+            # Judged by speed, and by the mid-swing tilt error that speed would take: a slow
+            # swing (a turn through a door) passes through a moment of no rotation at about g.
             jr = int(sc[S_RAW_RUN_INDEX])
             speed = math.sqrt(sw_v[jr, 0] ** 2 + sw_v[jr, 1] ** 2 + sw_v[jr, 2] ** 2)
             confirmed = speed < par[P_MAX_SPEED]
+            if confirmed:
+                confirmed = _implied_tilt(sw_rate, sw_dt, sw_v, jr, g) < par[P_MAX_TILT_IMPLIED]
+
         recovered = -1
         if (not confirmed) and par[P_MAX_AIR] > 0.0 and t - sw_t[0] >= par[P_MAX_AIR]:
             recovered = _stillest_row(

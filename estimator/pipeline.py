@@ -85,6 +85,7 @@ def _params(s: EstimatorSettings, ring: int) -> FloatArray:
     par[K.P_LEVEL_MAX] = s.zupt.level_max_rise_m if s.zupt.enabled else 0.0
     par[K.P_REST_STILLEST] = float(s.zupt.rest_at_stillest)
     par[K.P_TILT_PROFILE] = float(s.zupt.tilt_from_drift)
+    par[K.P_MAX_TILT_IMPLIED] = s.stance.max_implied_tilt_rad
     return par
 
 

@@ -109,6 +109,13 @@ class StanceSettings:
     max_stance_speed_mps: float = math.inf
     """A brief stance is refused where the swing's integrated velocity still exceeds this, m/s
     (off by default: with a poor attitude it refuses good stances too)."""
+    max_implied_tilt_rad: float = 0.5
+    """A brief stance is refused where explaining the swing's horizontal velocity there as drift
+    would take a mid-swing tilt error above this, rad (see ``kernel._implied_tilt``; inf turns
+    it off). No gyro loses 29° of tilt in one swing: the foot is still moving (the noiseless
+    simulated R2 walk's door turn, 0.62 % → 0.02 %). The real logs' brief stances need less:
+    from 0.4 to 1.0 six of them give the same figures and SensorConnectData_35 moves by 0.07 %
+    at most; at 0.3 they move (SC34 2.65 → 1.77 %, SC35 2.96 → 3.30 %)."""
     swing_lookback_s: float = 0.0
     """Rest samples are held this long before they are final: when the foot lifts, the test
     sees it some samples late, and those samples join the swing (0 turns this off), s.

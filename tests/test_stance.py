@@ -217,3 +217,38 @@ def test_shoe_statistic_is_low_at_the_true_footfalls(name: str) -> None:
     at_footfalls = stat[rec.truth.index]
     assert np.mean(at_footfalls < np.median(stat)) >= 0.95
     assert np.median(at_footfalls) < 0.1 * np.median(stat)
+
+
+def test_implied_tilt_of_a_swing() -> None:
+    """|v_h| = g b H with H = ∫ 4f(1−f) dt: a steady rate over 0.8 s gives H = (2/3) 0.8 s."""
+    from estimator.kernel import _implied_tilt
+
+    n = 800
+    dt = np.full(n, 0.001)
+    rate = np.full(n, 5.0)
+    v = np.zeros((n, 3))
+    v[-1] = [0.3, 0.4, 2.0]  # the vertical does not count
+    h = float(np.sum(4 * (np.arange(1, n + 1) / n) * (1 - np.arange(1, n + 1) / n) * 0.001))
+    assert abs(_implied_tilt(rate, dt, v, n - 1, G) - 0.5 / (G * h)) < 1e-12
+    assert _implied_tilt(np.zeros(n), dt, v, n - 1, G) == float("inf")
+
+
+def test_a_slow_swing_is_not_taken_for_a_stance() -> None:
+    """The noiseless simulated R2 walk turns 90° through a door in its second stride; mid-swing
+    the foot stops rotating at about 1 g for 0.045 s, and the test holds. The implied-tilt gate
+    refuses that brief stance; without it the walk ends 0.6 % of its length off."""
+    from estimator.sim.building import demo_building
+    from estimator.sim.walk import simulate_walk
+
+    w = simulate_walk(demo_building(), "R2", "typical", 7, "gx5", noiseless=True)
+    idx = w.truth.footfall_index.astype(int)
+    ref = w.to_estimator_frame(w.truth.footfall_xyz_m)[:, :2]
+
+    def final_pct(settings: EstimatorSettings) -> float:
+        xy = Estimator(settings).run(w.samples).position_m[idx, :2]
+        return 100.0 * float(np.linalg.norm(xy[-1] - ref[-1])) / w.truth.distance_m
+
+    base = EstimatorSettings()
+    ungated = base.with_(stance=replace(base.stance, max_implied_tilt_rad=float("inf")))
+    assert final_pct(base) < 0.1
+    assert final_pct(ungated) > 0.3
