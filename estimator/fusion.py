@@ -104,10 +104,13 @@ class FusionSettings:
     field variation over 4 m fits many places). Heading-free features (|B_h|, B_z, G
     invariants): the foot IMU's yaw drifts by degrees over a walk, and B_h turned by that no
     longer matches its map (measured on the tuning seeds 7000+, not the suite's).
-    ``rotation_free`` (|B| alone without a tensor) is 0.04–0.06 m better per route on the
-    tuning walks (the hand's unmeasured tilt moves B_z and |B_h|, not |B|) but on the
-    robustness route it is confidently 0.3–0.55 m off where |B_h|, B_z says "uncertain"
-    (docs/accuracy.md), so it is not the default. Stricter than the matcher's own defaults
+    ``rotation_free`` (|B| alone without a tensor) is better on the sim suite (the hand's
+    unmeasured tilt moves B_z and |B_h|, not |B|: on R3, where |B_h| spans only ~2 µT, the cane
+    walker's 4° wobble keeps every heading-free window's cost above ``max_mean_cost`` and the
+    walk is never matched; |B| matches it) but in tests/test_fusion_robustness.py's
+    moved-anomalies case it re-locks 1.3 m off with a 0.24 m sigma after the moved sources
+    (0.38 m mean where certain, bar 0.3) where |B_h|, B_z says "uncertain", so it is not the
+    default (docs/accuracy.md has both). Stricter than the matcher's own defaults
     for the global search (no prior): on the prototype's MTS a look-alike place fused with
     confidence puts the walker metres off, and a blind walker is better told "uncertain"
     than guided from a wrong place."""
