@@ -92,15 +92,21 @@ class TurnResult:
                 and self.turn_m <= TURN_MAX_M and self.turn_messages == 1
                 and self.direction_ok)  # fmt: skip
 
+    approach_m: float = math.nan
+    """True distance to the turn at its last ``approach`` warning, m (NaN: none said)."""
+
     @property
     def ok(self) -> bool:
-        """Guided within the bars, or — only where the estimate was uncertain — told so."""
-        if self.guided:
-            return True
-        # A turn instruction that was given must be right, uncertain or not.
-        given_ok = self.turn_messages == 0 or (self.turn_messages == 1
-                                               and self.turn_m <= TURN_MAX_M)  # fmt: skip
-        return given_ok and self.direction_ok and self.told_uncertain and self.flagged_uncertain
+        """Nothing said about this turn is wrong: a warning said 2–8 m before it, the turn
+        instruction (once at most) within 1 m of it, every direction the true path's. (A turn
+        not guided — silence, or "position uncertain" — is not wrong; it misses the bars.)"""
+        warning_ok = not math.isfinite(self.approach_m) or (
+            ANNOUNCE_MIN_M <= self.approach_m <= ANNOUNCE_MAX_M
+        )
+        given_ok = self.turn_messages == 0 or (
+            self.turn_messages == 1 and self.turn_m <= TURN_MAX_M
+        )
+        return warning_ok and given_ok and self.direction_ok
 
 
 @dataclass(frozen=True)
@@ -137,12 +143,25 @@ class GuidanceRun:
 
     @property
     def arrival_ok(self) -> bool:
-        if self.arrivals == 1:
-            return self.arrival_m <= ARRIVAL_MAX_M
-        return self.arrivals == 0 and self.arrival_uncertain
+        """Not said, or said once within 1 m of the destination."""
+        return self.arrivals == 0 or (self.arrivals == 1 and self.arrival_m <= ARRIVAL_MAX_M)
+
+    @property
+    def bars_met(self) -> bool:
+        """The issue's bars as written: every turn guided within them and the arrival said
+        within 1 m (a route); told in time and rerouted (a scenario); nothing wrong."""
+        if self.wrong or self.overlaps:
+            return False
+        if self.scenario == "route":
+            return (all(t.guided for t in self.turns) and self.arrivals == 1
+                    and self.arrival_m <= ARRIVAL_MAX_M)  # fmt: skip
+        return self.passed
 
     @property
     def passed(self) -> bool:
+        """Safe: nothing said is wrong (every message said meets its bar, no warning to a walker
+        on the route, no direction against the true path, no overlapping speech); a scenario's
+        walker also told in time and rerouted."""
         if self.wrong or self.overlaps:
             return False
         if self.scenario == "route":
@@ -167,7 +186,8 @@ class GuidanceRun:
             "arrival_m": num(self.arrival_m), "arrivals": self.arrivals, "wrong": list(self.wrong),
             "uncertain_messages": self.uncertain_messages, "overlaps": self.overlaps,
             "told_m": num(self.told_m), "rerouted": self.rerouted,
-            "arrival_uncertain": self.arrival_uncertain, "passed": self.passed,
+            "arrival_uncertain": self.arrival_uncertain, "bars_met": self.bars_met,
+            "passed": self.passed,
         }  # fmt: skip
 
 
@@ -331,9 +351,12 @@ def measure(
         told_unc = any(m.kind == "uncertain" and k0 <= k <= k1 for m, k in msgs)
         told_unc |= any(session_uncertain_at(session, float(poses.t_s[k])) for k in rows[-1:])
         flagged = bool(rows.size and np.any(poses.uncertain[k0 : k1 + 1]))
+        app = [k for m, k in msgs if m.kind == "approach" and m.details.get("turn_index") == i]
+        approach = float(np.linalg.norm(true[app[-1]] - fxy)) if app else math.nan
         turns.append(TurnResult(i, str(now[0][0].direction if now else
                                        (said[0][0].direction if said else "")),
-                                announce, turn_m, len(now), ok, told_unc, flagged))  # fmt: skip
+                                announce, turn_m, len(now), ok, told_unc, flagged,
+                                approach))  # fmt: skip
     dest = np.array(graph.nodes[planned.destination].xy_m)
     arr = [k for m, k in msgs if m.kind == "arrival"]
     arrival = float(np.linalg.norm(true[arr[0]] - dest)) if arr else math.nan
@@ -472,7 +495,7 @@ def format_guidance(runs: list[GuidanceRun]) -> str:
         "the TRUE position when each message is given",
         f"{'run':24s} {'src':5s} {'err m':>5s} {'unc':>4s} {'turns':>5s} {'guided':>6s} "
         f"{'unc.':>4s} {'announce m':>11s} {'turn m':>9s} {'arr m':>5s} {'told m':>6s} "
-        f"{'wrong':>5s} {'pass':>4s}",
+        f"{'wrong':>5s} {'bars':>4s} {'safe':>4s}",
     ]  # fmt: skip
     for r in runs:
         ann = [t.announce_m for t in r.turns if math.isfinite(t.announce_m)]
@@ -484,7 +507,8 @@ def format_guidance(runs: list[GuidanceRun]) -> str:
         lines.append(
             f"{r.name:24s} {r.source:5s} {_f(r.mean_error_m)} {100 * r.uncertain_share:3.0f}% "
             f"{len(r.turns):5d} {guided:6d} {unc:4d} {ann_s:>11s} {now_s:>9s} "
-            f"{_f(r.arrival_m)} {_f(r.told_m, 6, 1)} {len(r.wrong):5d} "
+            f"{'unc.' if r.arrival_uncertain else _f(r.arrival_m):>5s} {_f(r.told_m, 6, 1)} "
+            f"{len(r.wrong):5d} {'yes' if r.bars_met else 'NO':>4s} "
             f"{'yes' if r.passed else 'NO':>4s}"
         )
     lines += ["", "Per route (fused):"]
@@ -494,20 +518,32 @@ def format_guidance(runs: list[GuidanceRun]) -> str:
             continue
         ts = [t for r in rs for t in r.turns]
         label = key[1] if key[0] == "route" else key[0]
-        lines.append(f"  {label:10s} walks {len(rs)}, passed {sum(r.passed for r in rs)}; turns "
-                     f"{len(ts)}, guided {sum(t.guided for t in ts)}, told uncertain instead "
-                     f"{sum(t.told_uncertain and not t.guided for t in ts)}, failed "
-                     f"{sum(not t.ok for t in ts)}; wrong instructions "
-                     f"{sum(len(r.wrong) for r in rs)}")  # fmt: skip
+        line = (
+            f"  {label:10s} walks {len(rs)}: bars met {sum(r.bars_met for r in rs)}, safe "
+            f"{sum(r.passed for r in rs)}; turns {len(ts)}: guided "
+            f"{sum(t.guided for t in ts)}, told uncertain instead "
+            f"{sum(t.told_uncertain and t.ok and not t.guided for t in ts)}, silent "
+            f"{sum(not t.told_uncertain and t.ok and not t.guided for t in ts)}, wrong "
+            f"{sum(not t.ok for t in ts)}"
+        )
+        if key[0] == "route":
+            line += (
+                f"; arrival said {sum(r.arrivals == 1 for r in rs)} (within 1 m "
+                f"{sum(r.arrivals == 1 and r.arrival_m <= ARRIVAL_MAX_M for r in rs)}), "
+                f"told uncertain instead {sum(r.arrival_uncertain for r in rs)}"
+            )
+        lines.append(line + f"; false warnings or directions {sum(len(r.wrong) for r in rs)}")
     lines += [
         "",
         f"Bars: turn announced {ANNOUNCE_MIN_M:g}–{ANNOUNCE_MAX_M:g} m before it ('announce m'), "
         f"the turn instruction within {TURN_MAX_M:g} m ('turn m'), arrival within "
         f"{ARRIVAL_MAX_M:g} m ('arr m'), no instruction pointing the wrong way ('wrong'); a "
         f"wrong turn told within {WRONG_TURN_MAX_M:g} m of the junction and a turn back within "
-        f"{TURN_BACK_MAX_M:g} m walked ('told m'). 'unc': share of poses the estimate flags "
-        "uncertain; 'unc.': turns where the walker was told \"position uncertain\" instead of "
-        "guided (allowed only where the estimate was flagged uncertain).",
+        f"{TURN_BACK_MAX_M:g} m walked ('told m'). 'bars': all of them met as written; 'safe': "
+        "nothing said was wrong (what was not said is no error there: a turn or arrival told "
+        "\"position uncertain\" instead is 'unc.'). 'unc': share of "
+        "poses the estimate flags uncertain. 'announce m' includes a start message's preview "
+        "of the first turn when no warning followed it.",
     ]
     for r in runs:
         for w in r.wrong:

@@ -216,6 +216,8 @@ class GuidanceSession:
         self.messages: list[GuidanceMessage] = []
         """Every message given so far (the session's transcript)."""
         self.alerts: list[Alert] = []
+        self.uncertain_spans: list[list[float]] = []
+        """Uncertain episodes as data: [start, end] pose-clock times, s (end inf while on)."""
 
     # ----------------------------------------------------------------- public API
 
@@ -257,6 +259,7 @@ class GuidanceSession:
             return out + self._flush()
         if self._uncertain.active:
             self._uncertain.active = False
+            self.uncertain_spans[-1][1] = p.t_s
             self._alert_active.discard("position_uncertain")
             self._queue = [q for q in self._queue if q.kind != "uncertain"]
             if self.route is not None and not self._arrived:
@@ -930,6 +933,7 @@ class GuidanceSession:
         out: list[GuidanceMessage | Alert] = []
         if not self._uncertain.active:
             self._uncertain = _Episode(True, p.t_s)
+            self.uncertain_spans.append([p.t_s, math.inf])
             self._queue = [q for q in self._queue if q.kind in ("arrival",)]
             self._last_uncertain_msg = -math.inf
         if p.t_s - self._last_uncertain_msg >= st.uncertain_repeat_s:

@@ -1,0 +1,215 @@
+"""Guidance on the estimator's fused poses (``lodestone evaluate --suite guidance``): the walks of
+``--suite sim`` (R1–R3 × four trials) and a wrong turn / a turn back (× three profiles), every
+message measured against the TRUE position when it is given. See app/guidance_suite.py.
+
+Three kinds of check, per route:
+* the issue's bars as written: every turn announced 2–8 m before it and given within 1 m, the
+  arrival said within 1 m;
+* safety: nothing said breaks a bar or points the wrong way (silence, or "position
+  uncertain", misses the bars but is not wrong);
+* an uncertain estimate is said: a flag held past the confirm time makes "position uncertain,
+  please stop", and nothing else is said until it clears.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from app.guidance import GuidanceSettings
+from app.guidance_suite import (
+    ANNOUNCE_MAX_M,
+    SCENARIO_PROFILES,
+    TURN_BACK_MAX_M,
+    WRONG_TURN_MAX_M,
+    GuidanceRun,
+    GuidedPoses,
+    SuiteWalk,
+    demo_graph,
+    fused_poses,
+    guide,
+    measure,
+    measure_walk,
+    planned_route,
+    suite_walks,
+    true_poses,
+)
+from estimator.fusion import FusionSettings
+from estimator.sim.building import demo_building
+from estimator.sim.walk import simulate_walk
+
+pytestmark = pytest.mark.slow
+
+_CACHE: dict[str, list[tuple[SuiteWalk, GuidedPoses, GuidanceRun]]] = {}
+
+
+def _walks(key: str) -> list[tuple[SuiteWalk, GuidedPoses, GuidanceRun]]:
+    """One route's four trials or one scenario's three profiles: fused poses and their run."""
+    if key not in _CACHE:
+        fusion = FusionSettings()
+        sel = (
+            suite_walks(fusion, routes=(key,), scenarios=())
+            if key.startswith("R")
+            else suite_walks(fusion, routes=(), scenarios=(key,))
+        )
+        out = []
+        for sw in sel:
+            poses = fused_poses(sw.walk, sw.map, fusion)
+            out.append((sw, poses, measure_walk(sw, poses, "fused")))
+        _CACHE[key] = out
+    return _CACHE[key]
+
+
+def _runs(key: str) -> list[GuidanceRun]:
+    return [r for _, _, r in _walks(key)]
+
+
+def _turn_summary(r: GuidanceRun) -> str:
+    return "; ".join(
+        f"{r.name} turn {t.index}: announce {t.announce_m:.2f} m, turn {t.turn_m:.2f} m, "
+        f"told uncertain {t.told_uncertain}, flagged {t.flagged_uncertain}"
+        for t in r.turns if not t.guided
+    )  # fmt: skip
+
+
+START = (
+    "the fusion's std passes its 0.5 m flag within seconds of every start (before its first 8 m "
+    "match window) and over each route's last metres into the room"
+)
+BARS_XFAIL = {
+    "R1": f"fused: 9 of 16 turns guided within the bars, 6 told 'position uncertain' instead "
+    f"({START}), 1 dropped as late; arrival said on 1 of 4 walks (0.09 m from the room), told "
+    "'position uncertain' on the other 3",
+    "R2": f"fused: 16 of 24 turns guided within the bars, 8 told 'position uncertain' instead "
+    f"({START}; R2-t1 cane 48 % of poses flagged); arrival said on 3 of 4 walks (0.09-0.13 m), "
+    "told 'position uncertain' on 1",
+    "R3": f"fused: 8 of 12 turns guided within the bars, 4 told 'position uncertain' ({START}); "
+    "R3-t1 cane loses the map (8.1 m mean error, 99 % of poses flagged) and is told 'position "
+    "uncertain' throughout; arrival said on 0 of 4 walks, told 'position uncertain' on all 4",
+}
+
+
+@pytest.mark.parametrize(
+    "route",
+    [pytest.param(r, marks=pytest.mark.xfail(strict=True, reason=BARS_XFAIL[r]))
+     for r in ("R1", "R2", "R3")],
+)  # fmt: skip
+def test_every_turn_and_arrival_guided_within_the_bars(route: str) -> None:
+    runs = _runs(route)
+    bad = [_turn_summary(r) for r in runs if not all(t.guided for t in r.turns)]
+    assert not bad, bad
+    for r in runs:
+        assert r.arrivals == 1 and r.arrival_m <= 1.0, (r.name, r.arrival_m)
+        assert r.bars_met, r.name
+
+
+@pytest.mark.parametrize("route", ["R1", "R2", "R3"])
+def test_no_confident_wrong_instruction(route: str) -> None:
+    """Nothing said is wrong, measured from the true position: a turn warning 2–8 m before the
+    turn, the turn instruction within 1 m of it, the arrival within 1 m; no warning to a walker
+    on the route; no direction against the true path; no overlapping speech. (What is not said
+    misses the bars above; it is not wrong.)"""
+    for r in _runs(route):
+        assert not r.wrong, (r.name, r.wrong)
+        assert r.overlaps == 0, r.name
+        assert all(t.ok for t in r.turns), _turn_summary(r)
+        assert r.arrival_ok, (r.name, r.arrival_m, r.arrivals)
+        assert r.passed
+
+
+@pytest.mark.parametrize("route", ["R1", "R2", "R3"])
+def test_an_uncertain_estimate_is_told_and_nothing_else_said(route: str) -> None:
+    """A flag held 2 s (the confirm time) plus the longest message (speech in progress ends
+    first) always brings "position uncertain"; while told so, no turn, approach, landmark or
+    arrival is said. Holds on R3's lost cane walk as on the others."""
+    st, b = GuidanceSettings(), demo_building()
+    graph = demo_graph(b)
+    episodes = 0
+    for sw, poses, _ in _walks(route):
+        session, _ = guide(graph, planned_route(graph, b, route), poses)
+        msgs, spans = session.messages, session.uncertain_spans
+        longest = max(m.duration_s for m in msgs)
+        t, flag = poses.t_s, poses.uncertain
+        # Every flagged run of at least confirm + the longest message + a pose is inside an
+        # uncertain episode in which "position uncertain" was said.
+        i = 0
+        while i < len(flag):
+            if not flag[i]:
+                i += 1
+                continue
+            j = i
+            while j < len(flag) and flag[j]:
+                j += 1
+            if t[j - 1] - t[i] >= st.uncertain_confirm_s + longest + 0.2:
+                episodes += 1
+                told = [
+                    m
+                    for a, e in spans
+                    if a <= t[i] + st.uncertain_confirm_s + 0.15 and e >= t[j - 1]
+                    for m in msgs
+                    if m.kind == "uncertain" and a <= m.t_s <= t[j - 1]
+                ]
+                assert told, f"{sw.name}: flagged {t[i]:.1f}-{t[j - 1]:.1f} s, not told"
+            i = j
+        # Inside an episode nothing that guides starts (a confident warning may).
+        for m in msgs:
+            inside = any(a < m.t_s < e for a, e in spans)
+            if inside:
+                assert m.kind in ("uncertain", "off_route", "wrong_way", "rerouted"), (
+                    sw.name,
+                    m.kind,
+                    m.text,
+                )
+    assert episodes >= 1  # the check has something to check on every route
+
+
+@pytest.mark.parametrize(
+    "profile",
+    [pytest.param(p, marks=pytest.mark.xfail(strict=True, reason=(
+        "cane: told 7.1 m after the junction (bar 6 m; 5.3-7.1 m over the estimator's commits "
+        "of 14 Dec): off the mapped route the estimate is flagged uncertain, 1 m behind the "
+        "walker, and a warning then needs it 2 sigma beyond 2.5 m off the route")))
+     if p == "cane" else p for p in SCENARIO_PROFILES],
+)  # fmt: skip
+def test_wrong_turn_told_within_6_m_and_rerouted_on_fused_poses(profile: str) -> None:
+    (r,) = [r for r in _runs("wrong_turn") if r.profile == profile]
+    assert r.told_m <= WRONG_TURN_MAX_M, (r.name, r.told_m)
+    assert r.rerouted and not r.wrong, (r.name, r.wrong)
+
+
+@pytest.mark.parametrize(
+    "profile",
+    [pytest.param(p, marks=pytest.mark.xfail(strict=True, reason=(
+        "cane: told 5.8 m after turning back (bar 5 m; 5.8-6.6 m over the estimator's commits "
+        "of 14 Dec): the fusion follows the map onwards after the U-turn (7.3 m mean error on "
+        "this walk, 79 % of poses flagged)")))
+     if p == "cane" else p for p in SCENARIO_PROFILES],
+)  # fmt: skip
+def test_turn_back_told_within_5_m_on_fused_poses(profile: str) -> None:
+    (r,) = [r for r in _runs("turn_back") if r.profile == profile]
+    assert r.told_m <= TURN_BACK_MAX_M, (r.name, r.told_m)
+    assert r.rerouted and not r.wrong, (r.name, r.wrong)
+
+
+def test_measurement_fails_a_late_turn() -> None:
+    """The measurement itself: guided from positions shifted 1.5 m back along the walk (a late
+    estimate), a turn instruction is more than 1 m from the turn and the run does not pass."""
+    b = demo_building()
+    graph = demo_graph(b)
+    w = simulate_walk(b, "R1", "typical", 5, noiseless=True, with_mts=False)
+    p = true_poses(w)
+    good = measure("R1-ref", "route", "R1", "typical", 5, "truth", graph,
+                   planned_route(graph, b, "R1"), p)  # fmt: skip
+    assert good.passed and all(t.guided for t in good.turns)
+    lag = 15  # 1.5 s at 10 Hz: about 1.7 m at the typical pace
+    late_xy = np.concatenate([np.repeat(p.xy_m[:1], lag, axis=0), p.xy_m[:-lag]])
+    late = type(p)(p.t_s, late_xy, p.std_m, p.uncertain, p.true_xy_m)
+    bad = measure("R1-late", "route", "R1", "typical", 5, "late", graph,
+                  planned_route(graph, b, "R1"), late)  # fmt: skip
+    assert not bad.passed
+    # Each late turn is either said more than 1 m past the turn point or dropped as too late.
+    assert any(not t.guided for t in bad.turns)
+    assert all(not math.isfinite(t.turn_m) or t.turn_m > 1.0 for t in bad.turns if not t.guided)
+    assert ANNOUNCE_MAX_M == 8.0
