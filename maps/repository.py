@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from typing import Any, TypeVar
 
 import numpy as np
-from sqlalchemy import delete, func, select, tuple_, update
+from sqlalchemy import Select, delete, func, select, tuple_, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, defer
 
@@ -68,6 +68,21 @@ def _get(db: Session, model: type[T], id_: int, field: str) -> T:
 
 def _page(limit: int, offset: int) -> tuple[int, int]:
     return max(0, min(int(limit), MAX_LIST)), max(0, int(offset))
+
+
+def _paged(db: Session, q: Select[T], limit: int, offset: int) -> list[T]:
+    """One page of ``q``'s rows (at most ``MAX_LIST``)."""
+    limit, offset = _page(limit, offset)
+    return list(db.scalars(q.limit(limit).offset(offset)))
+
+
+def _where_given(q: Select[T], *tests: tuple[Any, Any]) -> Select[T]:
+    """``q`` kept to ``column == value`` for each ``(column, value)`` whose value is given (a
+    ``None`` value leaves that filter off)."""
+    for column, value in tests:
+        if value is not None:
+            q = q.where(column == value)
+    return q
 
 
 def _check_choice(field: str, value: str, choices: Sequence[str]) -> None:
@@ -129,8 +144,7 @@ def get_user_by_username(db: Session, username: str) -> User | None:
 
 
 def list_users(db: Session, limit: int = MAX_LIST, offset: int = 0) -> list[User]:
-    limit, offset = _page(limit, offset)
-    return list(db.scalars(select(User).order_by(User.id).limit(limit).offset(offset)))
+    return _paged(db, select(User).order_by(User.id), limit, offset)
 
 
 def update_user(
@@ -265,8 +279,7 @@ def get_device(db: Session, device_id: int) -> Device:
 
 
 def list_devices(db: Session, limit: int = MAX_LIST, offset: int = 0) -> list[Device]:
-    limit, offset = _page(limit, offset)
-    return list(db.scalars(select(Device).order_by(Device.id).limit(limit).offset(offset)))
+    return _paged(db, select(Device).order_by(Device.id), limit, offset)
 
 
 def update_device(
@@ -341,15 +354,18 @@ def _linked(caregiver_id: int) -> Any:
     return select(WalkerCaregiver.walker_id).where(WalkerCaregiver.user_id == caregiver_id)
 
 
+def _linked_only(q: Select[T], walker_id: Any, caregiver_id: int | None) -> Select[T]:
+    """``q`` kept to the rows whose ``walker_id`` column is a walker of ``caregiver_id`` (all
+    rows when it is ``None``)."""
+    return q if caregiver_id is None else q.where(walker_id.in_(_linked(caregiver_id)))
+
+
 def list_walkers(
     db: Session, caregiver_id: int | None = None, limit: int = MAX_LIST, offset: int = 0
 ) -> list[Walker]:
     """All walkers, or only those linked to ``caregiver_id``."""
-    limit, offset = _page(limit, offset)
-    q = select(Walker).order_by(Walker.id)
-    if caregiver_id is not None:
-        q = q.where(Walker.id.in_(_linked(caregiver_id)))
-    return list(db.scalars(q.limit(limit).offset(offset)))
+    q = _linked_only(select(Walker), Walker.id, caregiver_id)
+    return _paged(db, q.order_by(Walker.id), limit, offset)
 
 
 def update_walker(
@@ -455,8 +471,7 @@ def get_building(db: Session, building_id: int) -> Building:
 
 
 def list_buildings(db: Session, limit: int = MAX_LIST, offset: int = 0) -> list[Building]:
-    limit, offset = _page(limit, offset)
-    return list(db.scalars(select(Building).order_by(Building.id).limit(limit).offset(offset)))
+    return _paged(db, select(Building).order_by(Building.id), limit, offset)
 
 
 def update_building(db: Session, building: Building, **fields: Any) -> Building:
@@ -696,8 +711,8 @@ def _set_edge_fields(edge: RouteEdge, fields: Mapping[str, Any], partial: bool) 
         setattr(edge, k, v)
 
 
-def create_edge(db: Session, start_node_id: int, end_node_id: int, **fields: Any) -> RouteEdge:
-    """A new edge between two nodes of one building (on one floor, or a vertical link)."""
+def _edge_ends(db: Session, start_node_id: int, end_node_id: int) -> tuple[RouteNode, RouteNode]:
+    """The two nodes an edge is to join: both exist, and they are different."""
     start = db.get(RouteNode, start_node_id)
     if start is None:
         raise NotFoundError("start_node_id", f"no route node with id {start_node_id}")
@@ -706,6 +721,12 @@ def create_edge(db: Session, start_node_id: int, end_node_id: int, **fields: Any
         raise NotFoundError("end_node_id", f"no route node with id {end_node_id}")
     if start.id == end.id:
         raise InvalidError("end_node_id", "an edge must join two different nodes")
+    return start, end
+
+
+def create_edge(db: Session, start_node_id: int, end_node_id: int, **fields: Any) -> RouteEdge:
+    """A new edge between two nodes of one building (on one floor, or a vertical link)."""
+    start, end = _edge_ends(db, start_node_id, end_node_id)
     if start.floor.building_id != end.floor.building_id:
         raise InvalidError("end_node_id", "both nodes must be in the same building")
     edge = RouteEdge(
@@ -749,14 +770,7 @@ def update_edge(db: Session, edge: RouteEdge, **fields: Any) -> RouteEdge:
     start_id = fields.pop("start_node_id", None) or edge.start_node_id
     end_id = fields.pop("end_node_id", None) or edge.end_node_id
     if (start_id, end_id) != (edge.start_node_id, edge.end_node_id):
-        start = db.get(RouteNode, start_id)
-        if start is None:
-            raise NotFoundError("start_node_id", f"no route node with id {start_id}")
-        end = db.get(RouteNode, end_id)
-        if end is None:
-            raise NotFoundError("end_node_id", f"no route node with id {end_id}")
-        if start_id == end_id:
-            raise InvalidError("end_node_id", "an edge must join two different nodes")
+        start, end = _edge_ends(db, start_id, end_id)
         if start.floor.building_id != edge.building_id or end.floor.building_id != edge.building_id:
             raise InvalidError("end_node_id", "both nodes must be in the edge's building")
         edge.start_node_id, edge.end_node_id = start_id, end_id
@@ -1047,20 +1061,17 @@ def list_sessions(
     offset: int = 0,
 ) -> list[WalkSession]:
     """Sessions, newest first; ``caregiver_id`` keeps only those of that caregiver's walkers."""
-    limit, offset = _page(limit, offset)
-    q = select(WalkSession)
-    if caregiver_id is not None:
-        q = q.where(WalkSession.walker_id.in_(_linked(caregiver_id)))
+    q = _linked_only(select(WalkSession), WalkSession.walker_id, caregiver_id)
     if kinds is not None:
         q = q.where(WalkSession.kind.in_(list(kinds)))
-    if walker_id is not None:
-        q = q.where(WalkSession.walker_id == walker_id)
-    if device_id is not None:
-        q = q.where(WalkSession.device_id == device_id)
-    if status is not None:
-        q = q.where(WalkSession.status == status)
+    q = _where_given(
+        q,
+        (WalkSession.walker_id, walker_id),
+        (WalkSession.device_id, device_id),
+        (WalkSession.status, status),
+    )
     q = q.order_by(WalkSession.started_at.desc(), WalkSession.id.desc())
-    return list(db.scalars(q.limit(limit).offset(offset)))
+    return _paged(db, q, limit, offset)
 
 
 def set_session_status(
@@ -1479,24 +1490,19 @@ def list_events(
     offset: int = 0,
 ) -> list[Event]:
     """Events, newest first; ``caregiver_id`` keeps only those of that caregiver's walkers."""
-    limit, offset = _page(limit, offset)
-    q = select(Event)
-    if caregiver_id is not None:
-        q = q.where(Event.walker_id.in_(_linked(caregiver_id)))
-    if session_id is not None:
-        q = q.where(Event.session_id == session_id)
-    if walker_id is not None:
-        q = q.where(Event.walker_id == walker_id)
-    if kind is not None:
-        q = q.where(Event.kind == kind)
-    if severity is not None:
-        q = q.where(Event.severity == severity)
+    q = _where_given(
+        _linked_only(select(Event), Event.walker_id, caregiver_id),
+        (Event.session_id, session_id),
+        (Event.walker_id, walker_id),
+        (Event.kind, kind),
+        (Event.severity, severity),
+    )
     if since is not None:
         q = q.where(Event.created_at >= since)
     if unacknowledged:
         q = q.where(Event.acknowledged_at.is_(None))
     q = q.order_by(Event.created_at.desc(), Event.id.desc())
-    return list(db.scalars(q.limit(limit).offset(offset)))
+    return _paged(db, q, limit, offset)
 
 
 def acknowledge_event(
@@ -1552,12 +1558,28 @@ def _at_rest(cutoff: dt.datetime) -> Any:
     )
 
 
+def _retention(
+    raw_before: dt.datetime | None,
+    tracks_before: dt.datetime | None,
+    events_before: dt.datetime | None,
+) -> tuple[tuple[Any, Any, dt.datetime | None, bool], ...]:
+    """(table, the column its age is measured by, cutoff, only of sessions at rest), in the
+    order of :class:`PurgeCounts`."""
+    return (
+        (RawChunk, RawChunk.received_at, raw_before, True),
+        (TrackChunk, TrackChunk.created_at, tracks_before, True),
+        (Event, Event.created_at, events_before, False))  # fmt: skip
+
+
+def _expired(q: Any, model: Any, when: Any, cutoff: dt.datetime, chunk: bool) -> Any:
+    """``q`` kept to the rows of ``model`` older than ``cutoff`` (chunks: of sessions at rest)."""
+    q = q.where(when < cutoff)
+    return q.where(model.session_id.in_(_at_rest(cutoff))) if chunk else q
+
+
 def _expired_ids(db: Session, model: Any, when: Any, cutoff: dt.datetime, limit: int | None,
                  chunk: bool) -> list[int]:  # fmt: skip
-    q = select(model.id).where(when < cutoff)
-    if chunk:
-        q = q.where(model.session_id.in_(_at_rest(cutoff)))
-    q = q.order_by(model.id)
+    q = _expired(select(model.id), model, when, cutoff, chunk).order_by(model.id)
     if limit is not None:
         q = q.limit(limit)
     return list(db.scalars(q))
@@ -1575,16 +1597,10 @@ def count_expired(
     def n(model: Any, when: Any, cutoff: dt.datetime | None, chunk: bool) -> int:
         if cutoff is None:
             return 0
-        q = select(func.count()).select_from(model).where(when < cutoff)
-        if chunk:
-            q = q.where(model.session_id.in_(_at_rest(cutoff)))
+        q = _expired(select(func.count()).select_from(model), model, when, cutoff, chunk)
         return int(db.scalar(q) or 0)
 
-    return PurgeCounts(
-        n(RawChunk, RawChunk.received_at, raw_before, True),
-        n(TrackChunk, TrackChunk.created_at, tracks_before, True),
-        n(Event, Event.created_at, events_before, False),
-    )
+    return PurgeCounts(*(n(*spec) for spec in _retention(raw_before, tracks_before, events_before)))
 
 
 def purge_expired(
@@ -1600,10 +1616,7 @@ def purge_expired(
     (``created_at``). The caller commits; call again until it returns ``total == 0`` (short
     transactions, so ingest never waits long behind a purge)."""
     counts = [0, 0, 0]
-    specs: tuple[tuple[Any, Any, dt.datetime | None, bool], ...] = (
-        (RawChunk, RawChunk.received_at, raw_before, True),
-        (TrackChunk, TrackChunk.created_at, tracks_before, True),
-        (Event, Event.created_at, events_before, False))  # fmt: skip
+    specs = _retention(raw_before, tracks_before, events_before)
     for i, (model, when, cutoff, chunk) in enumerate(specs):
         if cutoff is None:
             continue

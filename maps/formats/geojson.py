@@ -42,19 +42,8 @@ FORMAT = "lodestone-geojson/1"
 EARTH_RADIUS_M = 6_378_137.0  # WGS84 semi-major axis
 _DEG_DIGITS = 9
 
-_EDGE_KEYS = (
-    "name",
-    "bidirectional",
-    "width_m",
-    "slope",
-    "steps",
-    "stairs",
-    "elevator",
-    "tactile_paving",
-    "handrail",
-    "door",
-    "attributes",
-)
+# An edge's attributes as properties; its waypoints travel apart (they are also its geometry).
+_EDGE_KEYS = tuple(k for k in repo.EDGE_ATTRIBUTES if k != "waypoints_m")
 
 
 # --- coordinates --------------------------------------------------------------------------------
