@@ -21,10 +21,7 @@ One warm-up call each first (numba's compilation or cache load is not timed).
 
 from __future__ import annotations
 
-import argparse
 import json
-import os
-import platform
 import statistics
 import sys
 import time
@@ -37,11 +34,10 @@ _ROOT = _HERE.parent
 if str(_ROOT) not in sys.path:
     sys.path.insert(0, str(_ROOT))
 
-import numba  # noqa: E402
 import numpy as np  # noqa: E402
 from dtaidistance.subsequence.dtw import subsequence_alignment  # noqa: E402
 
-from app.docs_sections import write_section  # noqa: E402
+from bench._report import arguments, machine, machine_text, write_bench_section  # noqa: E402
 from estimator.dtw import subsequence_dtw  # noqa: E402
 
 SIZES = (2_000, 20_000)
@@ -108,18 +104,8 @@ def run(repeats: int) -> dict[str, Any]:
             "ours_match": [round(a[0], 6), a[1], a[2]],
             "dtaidistance_match": [round(b[0], 6), b[1], b[2]],
         })  # fmt: skip
-    out["machine"] = (
-        f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs; Python "
-        f"{platform.python_version()}, numpy {np.__version__}, numba {numba.__version__}, "
-        f"dtaidistance {_dtai_version()}"
-    )
+    out["machine"] = machine_text(machine("numpy", "numba", "dtaidistance"))
     return out
-
-
-def _dtai_version() -> str:
-    import dtaidistance
-
-    return str(getattr(dtaidistance, "__version__", "?"))
 
 
 def format_text(r: dict[str, Any]) -> str:
@@ -144,35 +130,22 @@ def format_text(r: dict[str, Any]) -> str:
 
 def write_docs(path: Path, r: dict[str, Any]) -> None:
     """Write (or replace) this benchmark's section of ``path``, leaving other sections be."""
-    write_section(
+    write_bench_section(
         path,
         "bench/dtw.py",
-        [
-            "## Subsequence DTW against dtaidistance's C subsequence alignment",
-            "",
-            "Written by `.venv/bin/python bench/dtw.py --write-docs docs/benchmarks.md`.",
-            "",
-            "```",
-            format_text(r),
-            "```",
-            "",
-            "Ours is `estimator.dtw.subsequence_dtw` (numba, two rows of the accumulated cost, the "
-            "start index carried beside them: O(N·M) time, O(M) memory). The anchor is "
-            "`dtaidistance.subsequence.dtw.subsequence_alignment(q, ref, penalty=0, use_c=True)`, "
-            "`align()` then `best_match()` (C warping paths over the full matrix). Same problems "
-            "(random-walk channels, query cut from the reference with noise, seeded), same squared "
-            "Euclidean cost; the run checks that both find the same end and cost.",
-        ],
-        title="# Benchmarks",
+        "## Subsequence DTW against dtaidistance's C subsequence alignment",
+        format_text(r),
+        "Ours is `estimator.dtw.subsequence_dtw` (numba, two rows of the accumulated cost, the "
+        "start index carried beside them: O(N·M) time, O(M) memory). The anchor is "
+        "`dtaidistance.subsequence.dtw.subsequence_alignment(q, ref, penalty=0, use_c=True)`, "
+        "`align()` then `best_match()` (C warping paths over the full matrix). Same problems "
+        "(random-walk channels, query cut from the reference with noise, seeded), same squared "
+        "Euclidean cost; the run checks that both find the same end and cost.",
     )
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
-    p.add_argument("--json", action="store_true", help="print the figures as JSON")
-    p.add_argument("--repeats", type=int, default=15, help="interleaved repetitions (15)")
-    p.add_argument("--write-docs", type=Path, metavar="MD", help="also write the table to MD")
-    args = p.parse_args(argv)
+    args = arguments(__doc__, 15, "interleaved repetitions (15)").parse_args(argv)
     r = run(max(1, args.repeats))
     if args.json:
         print(json.dumps(r, indent=2))

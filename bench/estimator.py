@@ -23,10 +23,7 @@ pipeline keeps up with the AHRS loop alone).
 
 from __future__ import annotations
 
-import argparse
 import json
-import os
-import platform
 import statistics
 import sys
 import time
@@ -44,11 +41,10 @@ if str(_ROOT) not in sys.path:
     sys.path.insert(0, str(_ROOT))
 
 import imufusion  # noqa: E402
-import numba  # noqa: E402
 import numpy as np  # noqa: E402
 from numpy.typing import NDArray  # noqa: E402
 
-from app.docs_sections import write_section  # noqa: E402
+from bench._report import arguments, machine, machine_text, write_bench_section  # noqa: E402
 from estimator import Estimator, EstimatorSettings  # noqa: E402
 from estimator.types import STANDARD_GRAVITY_MPS2, Samples  # noqa: E402
 from maps.formats.datasets import FOOT_IMU_RECORDINGS, recordings_dir  # noqa: E402
@@ -164,40 +160,11 @@ def measure(logs: list[Log], repeats: int) -> dict[str, Any]:
         "ratio_max_over_repeats": round(max(per_rep_ratio), 3),
         "seconds": {k: [round(x, 4) for x in v] for k, v in times.items()},
         "recordings": {log.name: len(log.samples) for log in logs},
-        "machine": _machine(),
+        "machine": machine("numpy", "numba", "imufusion"),
     }
-
-
-def _machine() -> dict[str, str]:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {
-        "cpu": cpu,
-        "cpus": str(os.cpu_count()),
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-        "numba": numba.__version__,
-        "imufusion": _version("imufusion"),
-    }
-
-
-def _version(dist: str) -> str:
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version(dist)
-    except PackageNotFoundError:
-        return "?"
 
 
 def format_text(r: dict[str, Any]) -> str:
-    m = r["machine"]
     lines = [
         f"{r['samples']} samples from {len(r['recordings'])} shared foot-IMU logs, median of "
         f"{r['repeats']} interleaved repetitions;",
@@ -212,45 +179,32 @@ def format_text(r: dict[str, Any]) -> str:
         "",
         f"ratio pipeline / imufusion: {r['ratio']:.2f} "
         f"(per repetition {r['ratio_min_over_repeats']:.2f}–{r['ratio_max_over_repeats']:.2f})",
-        f"machine: {m['cpu']}, {m['cpus']} CPUs; Python {m['python']}, numpy {m['numpy']}, "
-        f"numba {m['numba']}, imufusion {m['imufusion']}",
+        f"machine: {machine_text(r['machine'])}",
     ]
     return "\n".join(lines)
 
 
 def write_docs(path: Path, r: dict[str, Any]) -> None:
     """Write (or replace) this benchmark's section of ``path``, leaving other sections be."""
-    write_section(
+    write_bench_section(
         path,
         "bench/estimator.py",
-        [
-            "## Estimator: the whole IMU pipeline against imufusion's AHRS loop",
-            "",
-            "Written by `.venv/bin/python bench/estimator.py --write-docs docs/benchmarks.md`.",
-            "",
-            "```",
-            format_text(r),
-            "```",
-            "",
-            "The pipeline is `Estimator(EstimatorSettings()).run(samples)`: calibration, low-pass "
-            "filters, attitude, stance, ZUPT (and the heading filter where the settings enable "
-            "it), up to the final poses; parsing the files is not timed. The anchor is x-io's "
-            "Fusion AHRS (`imufusion`, C), one `update_no_magnetometer(gyro_deg_s, accel_g)` per "
-            "sample from a Python loop with its period set once (imufusion 1.3 takes no Δt per "
-            "call), inputs converted to °/s and g before timing; it estimates attitude only. "
-            "Both run on the same samples in the same process; each repetition times every log "
-            "with each contender in turn, alternating which goes first, and the figures are "
-            "medians. The machine is shared: rerun the command rather than trust one figure.",
-        ],
-        title="# Benchmarks",
+        "## Estimator: the whole IMU pipeline against imufusion's AHRS loop",
+        format_text(r),
+        "The pipeline is `Estimator(EstimatorSettings()).run(samples)`: calibration, low-pass "
+        "filters, attitude, stance, ZUPT (and the heading filter where the settings enable "
+        "it), up to the final poses; parsing the files is not timed. The anchor is x-io's "
+        "Fusion AHRS (`imufusion`, C), one `update_no_magnetometer(gyro_deg_s, accel_g)` per "
+        "sample from a Python loop with its period set once (imufusion 1.3 takes no Δt per "
+        "call), inputs converted to °/s and g before timing; it estimates attitude only. "
+        "Both run on the same samples in the same process; each repetition times every log "
+        "with each contender in turn, alternating which goes first, and the figures are "
+        "medians. The machine is shared: rerun the command rather than trust one figure.",
     )
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
-    p.add_argument("--json", action="store_true", help="print the figures as JSON")
-    p.add_argument("--repeats", type=int, default=5, help="interleaved repetitions (median)")
-    p.add_argument("--write-docs", type=Path, metavar="MD", help="write the section into MD")
+    p = arguments(__doc__, 5, "interleaved repetitions (median)")
     args = p.parse_args(argv)
     if args.repeats < 1:
         p.error("--repeats must be at least 1")
