@@ -236,6 +236,18 @@ def test_bad_cell_names_row_and_column(tmp_path: Path, column: str, cell: str, w
     assert str(path) in msg
 
 
+@pytest.mark.parametrize(("column", "why"), [("my", "partly empty mx/my/mz"),
+                                             ("b3y", "partly empty MTS row")])  # fmt: skip
+def test_partly_empty_optional_row_names_the_row(tmp_path: Path, column: str, why: str) -> None:
+    rows = _lines(tmp_path, _with_mts(_walk()))
+    assert rows[4][rows[0].index(column)] != ""  # row 5 has magnetometer and MTS samples
+    _set(rows, 5, column, "")
+    with pytest.raises(RecordingFormatError) as e:
+        read_recording(_write(tmp_path, rows))
+    msg = str(e.value)
+    assert "row 5" in msg and why in msg
+
+
 def test_first_failing_column_then_row_is_reported(tmp_path: Path) -> None:
     """Cells are parsed a column at a time (docs/recording-format.md): with bad cells at row 50
     of gx and row 9 of gz, gx's is reported; a time error comes before both."""

@@ -71,18 +71,23 @@ def _fail(path: Path, row: int | None, column: str | None, why: str) -> Recordin
     return RecordingFormatError(f"{where}: {why}")
 
 
-def read_recording(path: str | Path) -> Recording:
-    """Read ``NAME.csv`` (CSV v1) and, beside it, ``NAME.meta.json`` and ``NAME.truth.csv``."""
-    path = Path(path)
-    if not path.exists():
-        raise RecordingFormatError(f"{path}: no such file")
+def _read_csv(path: Path) -> tuple[list[str], list[list[str]]]:
+    """The header (names stripped) and the rows of a CSV file that has at least a header."""
     with path.open(newline="") as f:
         reader = csv.reader(f)
         try:
             header = [h.strip() for h in next(reader)]
         except StopIteration:
             raise _fail(path, None, None, "the file is empty") from None
-        rows = list(reader)
+        return header, list(reader)
+
+
+def read_recording(path: str | Path) -> Recording:
+    """Read ``NAME.csv`` (CSV v1) and, beside it, ``NAME.meta.json`` and ``NAME.truth.csv``."""
+    path = Path(path)
+    if not path.exists():
+        raise RecordingFormatError(f"{path}: no such file")
+    header, rows = _read_csv(path)
     missing = [c for c in IMU_COLUMNS if c not in header]
     if missing:
         raise _fail(path, 1, None, f"missing column(s) {', '.join(missing)} in the header")
@@ -132,9 +137,7 @@ def read_recording(path: str | Path) -> Recording:
     mag = None
     if all(c in col for c in MAG_COLUMNS):
         mag = np.stack([column(c, True) for c in MAG_COLUMNS], axis=1)
-        partial = np.isnan(mag).any(axis=1) & ~np.isnan(mag).all(axis=1)
-        if partial.any():
-            raise _fail(path, int(np.flatnonzero(partial)[0]) + 2, "mx", "partly empty mx/my/mz")
+        _check_whole_rows(path, mag, "mx", "partly empty mx/my/mz")
         if np.isnan(mag).all():
             mag = None
         else:
@@ -152,11 +155,7 @@ def read_recording(path: str | Path) -> Recording:
     if all(c in col for c in MTS_COLUMNS):
         flat = np.stack([column(c, True) for c in MTS_COLUMNS], axis=1)
         if not np.isnan(flat).all():
-            partial = np.isnan(flat).any(axis=1) & ~np.isnan(flat).all(axis=1)
-            if partial.any():
-                raise _fail(
-                    path, int(np.flatnonzero(partial)[0]) + 2, "b1x", "partly empty MTS row"
-                )
+            _check_whole_rows(path, flat, "b1x", "partly empty MTS row")
             _check_magnitude(path, flat, tuple(MTS_COLUMNS), MAX_MAG_UT, "µT")
             mts = flat.reshape(-1, 4, 3)
     hand = None
@@ -167,11 +166,7 @@ def read_recording(path: str | Path) -> Recording:
                         f"(all of {' '.join(HAND_IMU_COLUMNS)} or none)")  # fmt: skip
         flat = np.stack([column(c, True) for c in HAND_IMU_COLUMNS], axis=1)
         if not np.isnan(flat).all():
-            partial = np.isnan(flat).any(axis=1) & ~np.isnan(flat).all(axis=1)
-            if partial.any():
-                raise _fail(
-                    path, int(np.flatnonzero(partial)[0]) + 2, "hax", "partly empty hand IMU row"
-                )
+            _check_whole_rows(path, flat, "hax", "partly empty hand IMU row")
             _check_magnitude(path, flat[:, :3], tuple(HAND_IMU_COLUMNS[:3]), MAX_ACCEL_MPS2, "m/s²")
             _check_magnitude(
                 path, flat[:, 3:], tuple(HAND_IMU_COLUMNS[3:]), MAX_GYRO_RADPS, "rad/s"
@@ -198,6 +193,13 @@ def read_recording(path: str | Path) -> Recording:
     )
 
 
+def _check_whole_rows(path: Path, arr: NDArray[np.float64], column: str, why: str) -> None:
+    """Optional columns come as whole rows: each row of ``arr`` all given or all empty (NaN)."""
+    partial = np.isnan(arr).any(axis=1) & ~np.isnan(arr).all(axis=1)
+    if partial.any():
+        raise _fail(path, int(np.flatnonzero(partial)[0]) + 2, column, why)
+
+
 def _check_magnitude(
     path: Path, arr: NDArray[np.float64], names: tuple[str, ...], limit: float, unit: str
 ) -> None:
@@ -210,13 +212,7 @@ def _check_magnitude(
 def read_truth(path: str | Path) -> Truth:
     """Read ``NAME.truth.csv``: columns ``t x y [z]`` in s and m."""
     path = Path(path)
-    with path.open(newline="") as f:
-        reader = csv.reader(f)
-        try:
-            header = [h.strip() for h in next(reader)]
-        except StopIteration:
-            raise _fail(path, None, None, "the file is empty") from None
-        rows = list(reader)
+    header, rows = _read_csv(path)
     for c in ("t", "x", "y"):
         if c not in header:
             raise _fail(path, 1, None, f"missing column '{c}'")
