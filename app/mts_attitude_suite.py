@@ -190,7 +190,13 @@ def write_docs(path: Path, runs: list[AttitudeRun]) -> None:
         "maps and MTS calibrations as --suite sim; 'calibrated' adds the hand IMU's two still "
         "poses (accelerometer offset and chip tilt). The default features are heading-free "
         "(|B_h|, B_z, G's invariants), so only the tilt moves the matched features; the yaw "
-        "matters to the oriented features and the map-heading step.",
+        "matters to the oriented features and the map-heading step. Uncalibrated, the hand "
+        "IMU's tilt error is mostly constant (the accelerometer's zero-g offset, the chip's "
+        "tilt), which the matcher's learnt device offset (MatcherSettings.offset_gain) can "
+        "absorb, unlike the level assumption's error, which follows the hand's wobble. Run "
+        "with offset_gain 0 on two of these walks (R1-t0, R3-t3), the uncalibrated IMU was "
+        "worse than the level assumption on one, the calibrated IMU better on both (figures "
+        "in the commit that wrote this section).",
     ])  # fmt: skip
 
 
