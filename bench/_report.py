@@ -4,11 +4,13 @@ machine a figure was measured on, and the section each writes into docs/benchmar
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
+from typing import Any
 
 from app.docs_sections import write_section
 
@@ -20,6 +22,19 @@ def arguments(doc: str | None, repeats: int, repeats_help: str) -> argparse.Argu
     p.add_argument("--repeats", type=int, default=repeats, help=repeats_help)
     p.add_argument("--write-docs", type=Path, metavar="MD", help="also write the section into MD")
     return p
+
+
+def report(
+    r: dict[str, Any],
+    args: argparse.Namespace,
+    format_text: Callable[[dict[str, Any]], str],
+    write_docs: Callable[[Path, dict[str, Any]], None],
+) -> None:
+    """Print the figures ``r`` (JSON with ``--json``, else the text table) and, with
+    ``--write-docs MD``, write the benchmark's section into MD."""
+    print(json.dumps(r, indent=2) if args.json else format_text(r))
+    if args.write_docs:
+        write_docs(args.write_docs, r)
 
 
 def cpu_name() -> str:

@@ -21,7 +21,6 @@ One warm-up call each first (numba's compilation or cache load is not timed).
 
 from __future__ import annotations
 
-import json
 import statistics
 import sys
 import time
@@ -37,7 +36,13 @@ if str(_ROOT) not in sys.path:
 import numpy as np  # noqa: E402
 from dtaidistance.subsequence.dtw import subsequence_alignment  # noqa: E402
 
-from bench._report import arguments, machine, machine_text, write_bench_section  # noqa: E402
+from bench._report import (  # noqa: E402
+    arguments,
+    machine,
+    machine_text,
+    report,
+    write_bench_section,
+)
 from estimator.dtw import subsequence_dtw  # noqa: E402
 
 SIZES = (2_000, 20_000)
@@ -147,12 +152,7 @@ def write_docs(path: Path, r: dict[str, Any]) -> None:
 def main(argv: list[str] | None = None) -> int:
     args = arguments(__doc__, 15, "interleaved repetitions (15)").parse_args(argv)
     r = run(max(1, args.repeats))
-    if args.json:
-        print(json.dumps(r, indent=2))
-    else:
-        print(format_text(r))
-    if args.write_docs:
-        write_docs(args.write_docs, r)
+    report(r, args, format_text, write_docs)
     return 0 if all(s["same_end_and_cost"] for s in r["sizes"]) else 1
 
 

@@ -23,7 +23,6 @@ pipeline keeps up with the AHRS loop alone).
 
 from __future__ import annotations
 
-import json
 import statistics
 import sys
 import time
@@ -44,7 +43,13 @@ import imufusion  # noqa: E402
 import numpy as np  # noqa: E402
 from numpy.typing import NDArray  # noqa: E402
 
-from bench._report import arguments, machine, machine_text, write_bench_section  # noqa: E402
+from bench._report import (  # noqa: E402
+    arguments,
+    machine,
+    machine_text,
+    report,
+    write_bench_section,
+)
 from estimator import Estimator, EstimatorSettings  # noqa: E402
 from estimator.types import STANDARD_GRAVITY_MPS2, Samples  # noqa: E402
 from maps.formats.datasets import FOOT_IMU_RECORDINGS, recordings_dir  # noqa: E402
@@ -213,12 +218,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"no shared foot-IMU logs found under {recordings_dir()}", file=sys.stderr)
         return 1
     r = measure(logs, args.repeats)
-    if args.json:
-        print(json.dumps(r, indent=2))
-    else:
-        print(format_text(r))
-    if args.write_docs:
-        write_docs(args.write_docs, r)
+    report(r, args, format_text, write_docs)
     return 0
 
 
