@@ -12,6 +12,7 @@ import pytest
 from PIL import Image
 
 from maps import repository as repo
+from maps.models import RouteEdge
 from tests.conftest import Api
 
 
@@ -185,13 +186,19 @@ def test_conflicts_are_409_naming_the_field(api: Api) -> None:
     assert status == 409 and out["detail"][0]["loc"] == ["body", "level"]
 
 
-def test_map_arrays_errors_name_the_array(api: Api) -> None:
-    h = api.user("sam", "surveyor")
+def _edge_5_m(api: Api) -> RouteEdge:
+    """An edge 5 m long between two nodes of building "B"'s floor 0, committed."""
     b = repo.create_building(api.db, "B")
     f = repo.create_floor(api.db, b.id, 0)
     e = repo.create_edge(api.db, repo.create_node(api.db, f.id, 0, 0).id,
                          repo.create_node(api.db, f.id, 5, 0).id)
     api.db.commit()
+    return e
+
+
+def test_map_arrays_errors_name_the_array(api: Api) -> None:
+    h = api.user("sam", "surveyor")
+    e = _edge_5_m(api)
     cases = [
         ({"b_ut": [[1, 2, 3]]}, ["body", "arrays", "s_m"]),
         ({"s_m": [0, 1], "b_ut": [[1, 2, 3], [1, 2]]}, ["body", "arrays", "b_ut"]),
@@ -209,11 +216,7 @@ def test_map_arrays_errors_name_the_array(api: Api) -> None:
 
 def test_map_versions_through_the_api(api: Api) -> None:
     h = api.user("sam", "surveyor")
-    b = repo.create_building(api.db, "B")
-    f = repo.create_floor(api.db, b.id, 0)
-    e = repo.create_edge(api.db, repo.create_node(api.db, f.id, 0, 0).id,
-                         repo.create_node(api.db, f.id, 5, 0).id)
-    api.db.commit()
+    e = _edge_5_m(api)
     for k in (1.0, 2.0):
         status, out = _post(api, h, f"/api/edges/{e.id}/maps",
                             {"arrays": {"s_m": [0.0, 5.0], "b_ut": [[k, 0, 0], [k, 0, 0]]},

@@ -15,6 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from estimator.sim.building import building_geojson, demo_building
+from maps.repository import EDGE_ATTRIBUTES
 from maps.routing import (
     AccessProfile,
     BuildingGraph,
@@ -127,22 +128,8 @@ def test_geojson_and_repository_rows_give_the_same_graph(graph: BuildingGraph) -
     for i, f in enumerate(doc["features"]):
         p = f["properties"]
         if p["feature_type"] == "edge":
-            kw: dict[str, Any] = {
-                k: p[k]
-                for k in (
-                    "name",
-                    "bidirectional",
-                    "width_m",
-                    "slope",
-                    "steps",
-                    "stairs",
-                    "elevator",
-                    "tactile_paving",
-                    "handrail",
-                    "door",
-                    "waypoints_m",
-                )
-            }
+            # The row carries the repository's edge fields (its free-form attributes aside).
+            kw: dict[str, Any] = {k: p[k] for k in EDGE_ATTRIBUTES if k != "attributes"}
             edges.append(
                 SimpleNamespace(
                     id=i, start_node_id=ids[p["start_node"]], end_node_id=ids[p["end_node"]], **kw
