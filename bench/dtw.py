@@ -36,13 +36,7 @@ if str(_ROOT) not in sys.path:
 import numpy as np  # noqa: E402
 from dtaidistance.subsequence.dtw import subsequence_alignment  # noqa: E402
 
-from bench._report import (  # noqa: E402
-    arguments,
-    machine,
-    machine_text,
-    report,
-    write_bench_section,
-)
+from bench import _report  # noqa: E402
 from estimator.dtw import subsequence_dtw  # noqa: E402
 
 SIZES = (2_000, 20_000)
@@ -109,7 +103,7 @@ def run(repeats: int) -> dict[str, Any]:
             "ours_match": [round(a[0], 6), a[1], a[2]],
             "dtaidistance_match": [round(b[0], 6), b[1], b[2]],
         })  # fmt: skip
-    out["machine"] = machine_text(machine("numpy", "numba", "dtaidistance"))
+    out["machine"] = _report.machine_text(_report.machine("numpy", "numba", "dtaidistance"))
     return out
 
 
@@ -135,7 +129,7 @@ def format_text(r: dict[str, Any]) -> str:
 
 def write_docs(path: Path, r: dict[str, Any]) -> None:
     """Write (or replace) this benchmark's section of ``path``, leaving other sections be."""
-    write_bench_section(
+    _report.write_bench_section(
         path,
         "bench/dtw.py",
         "## Subsequence DTW against dtaidistance's C subsequence alignment",
@@ -150,9 +144,9 @@ def write_docs(path: Path, r: dict[str, Any]) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = arguments(__doc__, 15, "interleaved repetitions (15)").parse_args(argv)
+    args = _report.arguments(__doc__, 15, "interleaved repetitions (15)").parse_args(argv)
     r = run(max(1, args.repeats))
-    report(r, args, format_text, write_docs)
+    _report.report(r, args, format_text, write_docs)
     return 0 if all(s["same_end_and_cost"] for s in r["sizes"]) else 1
 
 

@@ -43,13 +43,7 @@ import imufusion  # noqa: E402
 import numpy as np  # noqa: E402
 from numpy.typing import NDArray  # noqa: E402
 
-from bench._report import (  # noqa: E402
-    arguments,
-    machine,
-    machine_text,
-    report,
-    write_bench_section,
-)
+from bench import _report  # noqa: E402
 from estimator import Estimator, EstimatorSettings  # noqa: E402
 from estimator.types import STANDARD_GRAVITY_MPS2, Samples  # noqa: E402
 from maps.formats.datasets import FOOT_IMU_RECORDINGS, recordings_dir  # noqa: E402
@@ -165,7 +159,7 @@ def measure(logs: list[Log], repeats: int) -> dict[str, Any]:
         "ratio_max_over_repeats": round(max(per_rep_ratio), 3),
         "seconds": {k: [round(x, 4) for x in v] for k, v in times.items()},
         "recordings": {log.name: len(log.samples) for log in logs},
-        "machine": machine("numpy", "numba", "imufusion"),
+        "machine": _report.machine("numpy", "numba", "imufusion"),
     }
 
 
@@ -184,14 +178,14 @@ def format_text(r: dict[str, Any]) -> str:
         "",
         f"ratio pipeline / imufusion: {r['ratio']:.2f} "
         f"(per repetition {r['ratio_min_over_repeats']:.2f}–{r['ratio_max_over_repeats']:.2f})",
-        f"machine: {machine_text(r['machine'])}",
+        f"machine: {_report.machine_text(r['machine'])}",
     ]
     return "\n".join(lines)
 
 
 def write_docs(path: Path, r: dict[str, Any]) -> None:
     """Write (or replace) this benchmark's section of ``path``, leaving other sections be."""
-    write_bench_section(
+    _report.write_bench_section(
         path,
         "bench/estimator.py",
         "## Estimator: the whole IMU pipeline against imufusion's AHRS loop",
@@ -209,7 +203,7 @@ def write_docs(path: Path, r: dict[str, Any]) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = arguments(__doc__, 5, "interleaved repetitions (median)")
+    p = _report.arguments(__doc__, 5, "interleaved repetitions (median)")
     args = p.parse_args(argv)
     if args.repeats < 1:
         p.error("--repeats must be at least 1")
@@ -218,7 +212,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"no shared foot-IMU logs found under {recordings_dir()}", file=sys.stderr)
         return 1
     r = measure(logs, args.repeats)
-    report(r, args, format_text, write_docs)
+    _report.report(r, args, format_text, write_docs)
     return 0
 
 
