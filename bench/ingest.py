@@ -7,7 +7,8 @@ to a server in another process (uvicorn, SQLite, the in-process live bus).
 Reports sustained samples/s (stored, over the streaming wall time), p50/p99 latency from a
 batch's arrival at the server (``received_unix_s``) to its pose on the live bus
 (``published_unix_s``, both stamped by the server's clock, carried in the pose message), the
-server process's CPU use (% of one core, from /proc), and lost samples (sent minus stored).
+server's CPU use (% of one core, from /proc: the server process and its estimator, row
+writer and refiner processes), and lost samples (sent minus stored).
 Every device is its own session; all devices run in this process, the server in another.
 """
 
@@ -52,9 +53,28 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
+def _descendants(pid: int) -> list[int]:
+    """``pid`` and every live process under it (the server's estimator and refiner processes)."""
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        out.append(p)
+        with contextlib.suppress(OSError):
+            for task in os.listdir(f"/proc/{p}/task"):
+                kids = Path(f"/proc/{p}/task/{task}/children").read_text().split()
+                todo.extend(int(k) for k in kids)
+    return out
+
+
 def _cpu_s(pid: int) -> float:
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    """User + system CPU seconds of the server process and its live descendants (a child that
+    has exited and been waited for is in the parent's cutime/cstime, counted as well)."""
+    total = 0
+    for p in _descendants(pid):
+        with contextlib.suppress(OSError):
+            fields = Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()
+            total += sum(int(f) for f in fields[11:15])  # utime stime cutime cstime
+    return total / os.sysconf("SC_CLK_TCK")
 
 
 def _stage_totals(port: int) -> dict[str, tuple[float, float]]:
@@ -74,6 +94,17 @@ def _stage_totals(port: int) -> dict[str, tuple[float, float]]:
                 stage = line.split('stage="', 1)[1].split('"', 1)[0]
                 out.setdefault(stage, [0.0, 0.0])[idx] = float(line.rsplit(" ", 1)[1])
     return {k: (v[0], v[1]) for k, v in out.items()}
+
+
+def _settle(pids: list[int], idle_percent: float = 5.0, timeout_s: float = 60.0) -> None:
+    """Wait until the servers (with their helper processes) are idle: the warm-up session's
+    aftermath (its map refinement at its end) is not part of the timed run."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        c0 = sum(_cpu_s(p) for p in pids)
+        time.sleep(0.5)
+        if 100.0 * (sum(_cpu_s(p) for p in pids) - c0) / 0.5 < idle_percent:
+            return
 
 
 def _prepare(db_url: str, n: int) -> tuple[int, list[str]]:
@@ -150,10 +181,18 @@ def _start_server(port: int, env: dict[str, str], log: Any) -> subprocess.Popen[
             time.sleep(0.1)
 
 
+# Where a server runs its estimators and stores its rows: in its helper processes (its default,
+# app.ingest.compute and app.ingest.rowwriter) or all on its own threads (the anchor).
+MODES = {"helpers": {}, "threads": {"LODESTONE_INGEST_PROCESSES": "0",
+                                    "LODESTONE_ROW_WRITER": "0"}}  # fmt: skip
+
+
 def run_bench(devices: int, seconds: float, seed: int = 1, show_log: bool = False,
-              instances: int = 1, database: str = "sqlite") -> dict[str, Any]:  # fmt: skip
+              instances: int = 1, database: str = "sqlite",
+              mode: str = "helpers") -> dict[str, Any]:  # fmt: skip
     """One run: ``instances`` server processes (sharing the database and, for PostgreSQL,
-    Redis as the live bus), devices spread over them round robin, as a load balancer would."""
+    Redis as the live bus), devices spread over them round robin, as a load balancer would;
+    ``mode`` one of :data:`MODES`."""
     from estimator.sim.building import demo_building
     from estimator.sim.walk import simulate_walk
 
@@ -168,7 +207,8 @@ def run_bench(devices: int, seconds: float, seed: int = 1, show_log: bool = Fals
         floor_id, tokens = _prepare(db_url, devices + instances)
         warm_tokens, tokens = tokens[:instances], tokens[instances:]
         ports = [_free_port() for _ in range(instances)]
-        env = {**os.environ, "LODESTONE_DATA_DIR": str(data), "LODESTONE_DATABASE_URL": db_url}
+        env = {**os.environ, "LODESTONE_DATA_DIR": str(data), "LODESTONE_DATABASE_URL": db_url,
+               **MODES[mode]}  # fmt: skip
         env.pop("LODESTONE_REDIS_URL", None)
         if database == "postgresql":  # the scale-out topology: PostgreSQL and Redis shared
             env["LODESTONE_REDIS_URL"] = REDIS_URL
@@ -184,6 +224,7 @@ def run_bench(devices: int, seconds: float, seed: int = 1, show_log: bool = Fals
                                          samples.slice(0, min(len(samples), 1000)),
                                          start={"floor_id": floor_id}, speed=float("inf"),
                                          batch_samples=20).run())  # fmt: skip
+            _settle([p.pid for p in procs])
             warm = _stored_samples(db_url)
             latencies: list[float] = []
 
@@ -231,6 +272,7 @@ def run_bench(devices: int, seconds: float, seed: int = 1, show_log: bool = Fals
         "devices": devices,
         "instances": instances,
         "database": database,
+        "mode": mode,
         "samples_per_s": round(stored / wall, 1),
         "p50_latency_ms": round(float(np.percentile(lat, 50)), 2),
         "p99_latency_ms": round(float(np.percentile(lat, 99)), 2),
@@ -241,6 +283,7 @@ def run_bench(devices: int, seconds: float, seed: int = 1, show_log: bool = Fals
         "poses_timed": len(latencies),
         "failed_devices": failed,
         "client_cpu_percent": round(100.0 * client_cpu / wall, 1),
+        "load_1min": round(os.getloadavg()[0], 1),
         "server_cpu_ms_per_batch": round(1000.0 * cpu / max(1.0, stored / 20), 3),
         "stage_mean_ms": {
             k: round(1000.0 * (v[0] - stages0.get(k, (0.0, 0.0))[0])
@@ -267,7 +310,8 @@ def _ok(r: dict[str, Any]) -> bool:
 
 def write_docs(path: Path, rows: list[dict[str, Any]], cmd: str) -> None:
     scale_out = any(r["instances"] > 1 for r in rows)
-    passing = [r["devices"] for r in rows if _ok(r) and r["instances"] == 1]
+    passing = [r["devices"] for r in rows
+               if _ok(r) and r["instances"] == 1 and r.get("mode", "helpers") == "helpers"]
     lines = [
         "## Ingest: N devices at 200 Hz over real websockets"
         + (": one server process against several" if scale_out else ""),
@@ -275,17 +319,19 @@ def write_docs(path: Path, rows: list[dict[str, Any]], cmd: str) -> None:
         f"Written by `.venv/bin/python bench/ingest.py {cmd}`.",
         "",
         "```",
-        " devices  instances  database    samples/s  p50 ms  p99 ms  server CPU %  lost  "
-        "bar (p99 < 100 ms, 0 lost)",
+        " devices  instances  database    mode     samples/s  p50 ms  p99 ms  server CPU %  lost  "
+        "load  bar (p99 < 100 ms, 0 lost)",
     ]
     for r in rows:
         lines.append(f"{r['devices']:>8} {r['instances']:>10}  {r['database']:<10} "
-                     f"{r['samples_per_s']:>10,.0f} {r['p50_latency_ms']:>7.1f} "
+                     f"{r.get('mode', 'helpers'):<8}{r['samples_per_s']:>10,.0f} "
+                     f"{r['p50_latency_ms']:>7.1f} "
                      f"{r['p99_latency_ms']:>7.1f} {r['cpu_percent']:>13.1f} "
-                     f"{r['lost_samples']:>5}  {'holds' if _ok(r) else 'FAILS'}")  # fmt: skip
+                     f"{r['lost_samples']:>5} {r.get('load_1min', float('nan')):>5.1f}  "
+                     f"{'holds' if _ok(r) else 'FAILS'}")  # fmt: skip
     lines += [
         "",
-        f"largest N tried that holds the bar with one instance: "
+        f"largest N tried that holds the bar with one instance (its default, helpers): "
         f"{max(passing) if passing else 'none'}",
         f"machine: {platform.machine()}, {os.cpu_count()} CPUs; Python {platform.python_version()}",
         "```",
@@ -296,10 +342,13 @@ def write_docs(path: Path, rows: list[dict[str, Any]], cmd: str) -> None:
         "SQLite WAL with the in-process live bus, or PostgreSQL with Redis as the live bus, "
         "devices spread over the instances round robin) in others. Latency is from the batch's "
         "arrival at the server to its pose's publication on the live bus (server clock); CPU is "
-        "the server processes' user + system time over the streaming wall time (100 % = one "
-        "core). Lost = sent − stored, after every device has finished; samples/s below "
-        "200 × devices means the server fell behind real time and slowed the devices "
-        "(back-pressure), which the bar counts as a failure through its latency. The machine is "
+        "the user + system time of the server processes and their helper processes (estimator "
+        "processes, row writer, refiner) over the streaming wall time (100 % = one core; the "
+        "machine has 2 and the clients take their share of them); load is the machine's 1-minute "
+        "load average at the end of the run (other work on it included). Lost = sent − stored, "
+        "after every device has finished; samples/s below 200 × devices means the server "
+        "fell behind real time and slowed the devices (back-pressure), which the bar counts as "
+        "a failure through its latency. The machine is "
         "shared with other work: rerun rather than trust one figure.",
     ]
     write_section(path, "bench/ingest.py" + (" --instances" if scale_out else ""), lines,
@@ -316,6 +365,10 @@ def main(argv: list[str] | None = None) -> int:
                          "compare side by side, e.g. 1,2 (above 1 needs --database postgresql)")
     ap.add_argument("--database", choices=("sqlite", "postgresql"), default=None,
                     help="default sqlite; postgresql (with Redis) when --instances goes above 1")
+    ap.add_argument("--modes", default="helpers",
+                    help="comma-separated: helpers (the server's default: estimator processes "
+                         "and a row writer process) and/or threads (all in the server process, "
+                         "the anchor), run side by side, e.g. helpers,threads")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--show-server-log", action="store_true",
                     help="print the end of the server's log (stderr) after each run")
@@ -324,34 +377,51 @@ def main(argv: list[str] | None = None) -> int:
     ns = [int(x) for x in args.search.split(",") if x] or [args.devices]
     ks = [int(x) for x in args.instances.split(",") if x]
     database = args.database or ("postgresql" if max(ks) > 1 else "sqlite")
+    modes = [m for m in args.modes.split(",") if m]
+    for m in modes:
+        if m not in MODES:
+            raise SystemExit(f"--modes: {m!r} is not one of {', '.join(MODES)}")
     rows = []
     for n in ns:
-        for k in ks:
+        for k, mode in ((k, m) for k in ks for m in modes):
             r = run_bench(n, args.seconds, show_log=args.show_server_log, instances=k,
-                          database=database)  # fmt: skip
+                          database=database, mode=mode)  # fmt: skip
             rows.append(r)
             if args.json:
                 keys = ["devices", "samples_per_s", "p50_latency_ms", "p99_latency_ms",
                         "cpu_percent", "lost_samples"]  # fmt: skip
                 if len(ks) > 1 or k > 1:
                     keys += ["instances", "database"]
+                if len(modes) > 1:
+                    keys += ["mode"]
                 print(json.dumps({key: r[key] for key in keys}), flush=True)
             else:
-                print(f"{n} devices, {k} instance{'s' if k > 1 else ''} ({database}): "
+                print(f"{n} devices, {k} instance{'s' if k > 1 else ''} ({database}, {mode}): "
                       f"{r['samples_per_s']:,.0f} samples/s, p50 {r['p50_latency_ms']} ms, p99 "
                       f"{r['p99_latency_ms']} ms, server CPU {r['cpu_percent']} %, lost "
                       f"{r['lost_samples']} ({'holds' if _ok(r) else 'FAILS'} the bar); clients' "
-                      f"CPU {r['client_cpu_percent']} %; server CPU "
+                      f"CPU {r['client_cpu_percent']} %; machine load {r['load_1min']}; server CPU "
                       f"{r['server_cpu_ms_per_batch']} ms per 20-sample batch; mean ms per "
                       f"stage {r['stage_mean_ms']}", flush=True)  # fmt: skip
         if len(ks) > 1 and not args.json:
-            base = next(r for r in rows if r["devices"] == n and r["instances"] == ks[0])
+            base = next(r for r in rows if r["devices"] == n and r["instances"] == ks[0]
+                        and r["mode"] == modes[0])  # fmt: skip
             for r in rows:
-                if r["devices"] == n and r["instances"] != ks[0]:
+                if r["devices"] == n and r["instances"] != ks[0] and r["mode"] == modes[0]:
                     print(f"  {r['instances']} against {ks[0]} instance(s), same run: samples/s "
                           f"x{r['samples_per_s'] / max(1.0, base['samples_per_s']):.2f}, p99 "
                           f"x{r['p99_latency_ms'] / max(1e-9, base['p99_latency_ms']):.2f}",
                           flush=True)  # fmt: skip
+        if len(modes) > 1 and not args.json:
+            same = [r for r in rows if r["devices"] == n and r["instances"] == ks[0]]
+            base = next(r for r in same if r["mode"] == modes[-1])
+            for r in same:
+                if r is not base:
+                    print(f"  {r['mode']} against {base['mode']}, same run: samples/s "
+                          f"x{r['samples_per_s'] / max(1.0, base['samples_per_s']):.2f}, p99 "
+                          f"x{r['p99_latency_ms'] / max(1e-9, base['p99_latency_ms']):.2f}, "
+                          f"server CPU per batch {r['server_cpu_ms_per_batch']} against "
+                          f"{base['server_cpu_ms_per_batch']} ms", flush=True)  # fmt: skip
     if args.write_docs is not None:
         cmd = " ".join(a for a in (argv if argv is not None else sys.argv[1:]))
         write_docs(args.write_docs, rows, cmd)

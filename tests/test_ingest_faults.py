@@ -243,7 +243,7 @@ def test_postgresql_restart_mid_stream(tmp_path: Path) -> None:
 
 def test_the_refiner_process_does_not_outlive_a_killed_server(tmp_path: Path) -> None:
     """A session's end starts the refiner child process; SIGKILL of the server must not leave
-    it (or its helper) running."""
+    it (or its helper) running, nor the estimator processes and the row writer."""
     import signal
 
     server = Server(tmp_path)
@@ -256,11 +256,15 @@ def test_the_refiner_process_does_not_outlive_a_killed_server(tmp_path: Path) ->
         assert server.proc is not None
         kids: list[str] = []
         deadline = time.monotonic() + 30.0
-        while time.monotonic() < deadline and not kids:
+        while time.monotonic() < deadline and not any(
+            "multiprocessing" in _cmdline(k) for k in kids
+        ):
             kids = subprocess.run(["pgrep", "-P", str(server.proc.pid)], capture_output=True,
                                   text=True).stdout.split()  # fmt: skip
             time.sleep(0.2)
-        assert kids, "no refiner process was started at the session's end"
+        assert any("multiprocessing" in _cmdline(k) for k in kids), \
+            "no refiner process was started at the session's end"  # fmt: skip
+        assert any("app.ingest.child" in _cmdline(k) for k in kids), "no helper processes"
         server.kill9()
         deadline = time.monotonic() + 10.0
         alive = kids
@@ -274,6 +278,13 @@ def test_the_refiner_process_does_not_outlive_a_killed_server(tmp_path: Path) ->
         assert not alive, f"refiner processes outlived the server: {alive}"
     finally:
         server.stop()
+
+
+def _cmdline(pid: str) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+    except OSError:
+        return ""
 
 
 def test_a_batch_stored_by_a_commit_whose_answer_was_lost_is_not_resent_forever(

@@ -2,41 +2,54 @@
 durable storage before acknowledgement, the live bus, and offline uploads.
 
 ``app.main`` includes :data:`router` and runs :func:`lifespan` inside its own.
+
+The names here are loaded on first use (PEP 562): the helper processes (``python -m
+app.ingest.child``) and the device client import a module of this package without the web
+application behind it, and start in a fraction of the time.
 """
 
 from __future__ import annotations
 
-from collections.abc import AsyncIterator
-from contextlib import asynccontextmanager
+from typing import TYPE_CHECKING, Any
 
-from fastapi import APIRouter, FastAPI
+if TYPE_CHECKING:
+    from fastapi import APIRouter
 
-from app.ingest import connection, upload
-from app.ingest.hub import Hub
-from app.ingest.settings import IngestSettings
-from app.live import make_bus
-
-router = APIRouter()
-router.include_router(connection.router)
-router.include_router(upload.router)
-
-
-@asynccontextmanager
-async def lifespan(app: FastAPI) -> AsyncIterator[Hub]:
-    """Start the hub (writer, sweeper, live bus) on ``app.state.session_factory``."""
-    settings: IngestSettings = getattr(app.state, "ingest_settings", None) \
-        or IngestSettings.from_env()  # fmt: skip
-    bus = make_bus(settings.redis_url or None, settings.redis_prefix)
-    hub = Hub(app.state.session_factory, bus, settings)
-    app.state.ingest = hub
-    app.state.live_bus = bus
-    await hub.start()
-    await upload.resume_uploads(hub)
-    try:
-        yield hub
-    finally:
-        await hub.stop()
-        await bus.close()
-
+    from app.ingest.hub import Hub
+    from app.ingest.settings import IngestSettings
 
 __all__ = ["router", "lifespan", "Hub", "IngestSettings"]
+
+_router: APIRouter | None = None
+
+
+def _make_router() -> APIRouter:
+    from fastapi import APIRouter
+
+    from app.ingest import connection, upload
+
+    r = APIRouter()
+    r.include_router(connection.router)
+    r.include_router(upload.router)
+    return r
+
+
+def __getattr__(name: str) -> Any:
+    global _router
+    if name == "router":
+        if _router is None:
+            _router = _make_router()
+        return _router
+    if name == "lifespan":
+        from app.ingest.app_lifespan import lifespan
+
+        return lifespan
+    if name == "Hub":
+        from app.ingest.hub import Hub
+
+        return Hub
+    if name == "IngestSettings":
+        from app.ingest.settings import IngestSettings
+
+        return IngestSettings
+    raise AttributeError(f"module 'app.ingest' has no attribute {name!r}")

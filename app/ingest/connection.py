@@ -126,6 +126,7 @@ class DeviceConnection:
 
     # ------------------------------------------------------------------ the connection
     async def serve(self) -> None:
+        self.hub.start_helpers()
         sender = asyncio.create_task(self._sender())
         try:
             await self._serve()
@@ -374,6 +375,9 @@ class DeviceConnection:
     async def _batch(self, batch: P.Batch, received: float) -> bool:
         w = self.worker
         assert w is not None and self.session_id is not None
+        if w.done.is_set():  # its worker failed (its estimator process died, say): the device
+            # reconnects (1011 below) and the session resumes from its snapshot and batches
+            raise RuntimeError(f"session {self.session_id}'s worker has stopped")
         wait = self.sample_bucket.take(len(batch.samples))
         if wait:
             return self.error(P.ProtocolError(

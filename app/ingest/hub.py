@@ -1,14 +1,13 @@
 """Per-session estimator workers, the group-committing database writer, and the hub that owns
 them (one per server process, made in the app's lifespan).
 
-Threads, not processes, run the estimator: ``Estimator.push`` is mostly the numba kernel, which
-is compiled with ``nogil=True`` and so runs in parallel with the event loop and with the other
-sessions' pushes; an estimator's state then never has to be serialised between processes per
-batch (only for its periodic snapshot). One pool (``cpu_threads``, default one per CPU) serves
-every session; a session submits one push at a time and waits for it, so a session with a long
-backlog takes one slot in turn with the others and cannot starve them. Each session's queue is
-bounded (``queue_batches``): when it is full, that device's connection waits before storing its
-next batch, which slows that device (TCP back-pressure) and nobody else.
+The estimators run in estimator processes (:mod:`app.ingest.compute`; ``processes``, default
+one per CPU), each session pinned to one, so that the server process's one GIL is left to the
+websockets, the decoding and the database; with ``processes`` = 0 they run on a thread pool
+here (``cpu_threads``) instead. A session submits one step at a time and waits for it, so a
+session with a long backlog takes its turn with the others and cannot starve them. Each
+session's queue is bounded (``queue_batches``): when it is full, that device's connection waits
+before storing its next batch, which slows that device (TCP back-pressure) and nobody else.
 
 All writes go through one writer task (:class:`Writer`): whatever is pending is applied in one
 transaction (the raw and track rows in one bulk statement each, every other write in its own
@@ -26,7 +25,6 @@ import concurrent.futures.process
 import contextlib
 import datetime as dt
 import logging
-import math
 import multiprocessing
 import os
 import sys
@@ -35,18 +33,26 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, TypeVar, overload
 
-import numpy as np
 from sqlalchemy import text
 from sqlalchemy.orm import Session, sessionmaker
 
 from app.ingest import refiner
+from app.ingest.checkpoint import Checkpointer
+from app.ingest.compute import (
+    ProcessCompute,
+    ThreadCompute,
+    TrackData,
+    track_data,
+)
+from app.ingest.compute import SessionInfo as SessionInfo  # re-exported
+from app.ingest.compute import pose_arrays as pose_arrays  # re-exported (tests use it here)
 from app.ingest.guide import SessionGuide, load_guidance
 from app.ingest.protocol import Batch, batch_arrays, samples_from_arrays
+from app.ingest.rowwriter import RowWriter
 from app.ingest.settings import IngestSettings
 from app.live import LiveBus, event_channel, pose_channel, status_channel
 from app.ops import metrics
-from estimator import Estimator, PoseBatch, Samples
-from estimator.quaternion import qabout_z, qmul
+from estimator import PoseBatch, Samples
 from maps import repository as repo
 from maps.arrays import pack_arrays, unpack_arrays
 from maps.models import utcnow
@@ -75,16 +81,6 @@ class RawBatch:
 WriteItem = Callable[[Session], Any] | RawBatch | repo.RawChunkRow | repo.TrackChunkRow
 
 
-def pose_arrays(p: PoseBatch) -> dict[str, np.ndarray]:
-    """A PoseBatch as the arrays of a track chunk (every field, exactly)."""
-    return {
-        "t_s": p.t_s, "position_m": p.position_m, "velocity_mps": p.velocity_mps,
-        "orientation": p.orientation, "position_std_m": p.position_std_m, "stance": p.stance,
-        "heading_rad": p.heading_rad, "mag_used": p.mag_used,
-        "stance_statistic": p.stance_statistic,
-    }  # fmt: skip
-
-
 # ------------------------------------------------------------------------------------ writer
 class Writer:
     """One writer: pending write functions are applied together in one transaction."""
@@ -97,6 +93,8 @@ class Writer:
         self._task: asyncio.Task[None] | None = None
         self._touched: dict[int, float] = {}  # session id → when its last activity was set
         self.commits = 0
+        # Raw and track rows go to the row writer process when there is one (app.ingest.rowwriter).
+        self.rows: RowWriter | None = None
 
     def start(self) -> None:
         self._task = asyncio.create_task(self._run())
@@ -107,6 +105,8 @@ class Writer:
             with contextlib.suppress(BaseException):
                 await self._task
         self._pool.shutdown(wait=True)
+        if self.rows is not None:
+            await self.rows.stop()
 
     @overload
     async def write(self, fn: RawBatch | repo.RawChunkRow) -> repo.ChunkStored: ...
@@ -115,6 +115,12 @@ class Writer:
     @overload
     async def write(self, fn: Callable[[Session], T]) -> T: ...
     async def write(self, fn: WriteItem) -> Any:
+        # Rows go to the row writer once it is ready; until then (its first seconds, while it
+        # imports) they are written here as before, so no acknowledgement waits for it.
+        if self.rows is not None and isinstance(fn, RawBatch | repo.RawChunkRow
+                                                | repo.TrackChunkRow) \
+                and self.rows.ready():  # fmt: skip
+            return await self.rows.write(fn)
         fut: asyncio.Future[Any] = asyncio.get_running_loop().create_future()
         self._pending.append((fn, fut))
         self._wake.set()
@@ -216,26 +222,6 @@ class Writer:
 
 # ------------------------------------------------------------------------------------ worker
 @dataclass
-class SessionInfo:
-    id: int
-    kind: str
-    device_id: int | None
-    walker_id: int | None
-    building_id: int | None
-    floor_id: int | None
-    frame_origin_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    frame_yaw_rad: float = 0.0
-
-    @classmethod
-    def of(cls, s: Any) -> SessionInfo:
-        frame = (s.meta or {}).get("frame") or {}
-        o = frame.get("origin_m") or [0.0, 0.0, 0.0]
-        return cls(s.id, s.kind, s.device_id, s.walker_id, s.building_id, s.floor_id,
-                   (float(o[0]), float(o[1]), float(o[2]) if len(o) > 2 else 0.0),
-                   float(frame.get("yaw_rad") or 0.0))  # fmt: skip
-
-
-@dataclass
 class Queued:
     batch: Batch
     received_unix_s: float
@@ -252,7 +238,6 @@ class SessionWorker:
 
     hub: Hub
     info: SessionInfo
-    estimator: Estimator
     processed_seq: int  # the last raw seq pushed into the estimator (-1: none)
     next_seq: int  # the next raw seq the device must send
     last_t_s: float | None
@@ -266,6 +251,7 @@ class SessionWorker:
     # Track writes in flight, oldest first: the next batch is computed while they commit.
     writes: collections.deque[asyncio.Task[Any]] = field(default_factory=collections.deque)
     samples_processed: int = 0
+    samples_seen: int = 0  # by the estimator, snapshot included (told at the end)
     task: asyncio.Task[None] | None = None
 
     def start(self) -> None:
@@ -295,6 +281,10 @@ class SessionWorker:
             if self.ended is not None and not self.ended.done():
                 self.ended.set_exception(e)
         finally:
+            # The estimator's state is dropped before the session can be taken up again (which
+            # waits for ``done``): a new worker's "open" never races this "close".
+            with contextlib.suppress(Exception):
+                await self.hub.estimators.call("close", self.info.id)
             self.hub.workers.pop(self.info.id, None)
             self.done.set()
 
@@ -311,35 +301,40 @@ class SessionWorker:
                     if c.seq < seq])  # fmt: skip
             for mseq, arrays in missing:
                 await self._push_store(mseq, samples_from_arrays(arrays), None)
-        await self._push_store(seq, item.batch.samples, item.received_unix_s, item.stored_unix_s)
+        await self._push_store(seq, item.batch.samples, item.received_unix_s, item.stored_unix_s,
+                               item.batch.wire)  # fmt: skip
 
     async def _push_store(self, seq: int, samples: Samples, received: float | None,
-                          stored: float = 0.0) -> None:  # fmt: skip
+                          stored: float = 0.0, wire: bytes | None = None) -> None:  # fmt: skip
         started = time.time()
         if stored:
             metrics.stage("queued", started - stored)
-        poses, row = await self.hub.compute(self._step, samples, seq)
+        # The snapshot, when one is due, comes with the step (one round trip, not two).
+        want_snapshot = self.since_snapshot + 1 >= self.hub.settings.snapshot_every
+        pose, track, snap = await self.hub.estimators.call(
+            "step", self.info.id, wire if wire is not None
+            and self.hub.estimators.wants_wire(self.info.id) else samples, seq,
+            want_snapshot)  # fmt: skip
         computed = time.time()
         if received is not None:
             metrics.stage("computed", computed - started)
         self.processed_seq = seq
         self.samples_processed += len(samples)
-        latest = self._latest(poses, seq, received)
-        if latest is not None:
+        if pose is not None:
+            self._stamp(pose, received)
             if self.on_pose is not None:
-                self.on_pose(latest)
-            await self.hub.bus.publish(pose_channel(self.info.id), latest)
+                self.on_pose(pose)
+            await self.hub.bus.publish(pose_channel(self.info.id), pose)
             if received is not None:
                 metrics.stage("published", time.time() - computed)
             if self.guide is not None and received is not None:  # live poses, not replays
                 try:
-                    await self.guide.on_pose(latest)
+                    await self.guide.on_pose(pose)
                 except Exception:  # guidance must never stop the track
                     log.exception("session %s: guidance failed", self.info.id)
         self.since_snapshot += 1
-        snap = None
-        if self.since_snapshot >= self.hub.settings.snapshot_every:
-            snap = await self.hub.compute(self.estimator.snapshot)
+        row = track_row_of(self.info.id, seq, track)
+        if snap is not None:
             self.since_snapshot = 0
             # A snapshot at seq k says "tracks up to k are stored": it commits after them.
             await self.drain_writes()
@@ -353,11 +348,6 @@ class SessionWorker:
         """Wait until every track write issued so far is committed."""
         while self.writes:
             await self.writes.popleft()
-
-    def _step(self, samples: Samples, seq: int) -> tuple[PoseBatch, repo.TrackChunkRow]:
-        """On a compute thread: the estimator step and its poses packed for storage."""
-        poses = self.estimator.push(samples)
-        return poses, track_row(self.info.id, seq, poses)
 
     def _store_track_fn(self, seq: int, row: repo.TrackChunkRow, snap: bytes | None) \
             -> WriteItem:  # fmt: skip
@@ -375,7 +365,7 @@ class SessionWorker:
         await self.drain_writes()
         if self.processed_seq < 0 or (not force and self.since_snapshot == 0):
             return
-        snap = await self.hub.compute(self.estimator.snapshot)
+        snap = await self.hub.estimators.call("snapshot", self.info.id)
         seq, sid = self.processed_seq, self.info.id
         await self.hub.write_retrying(
             lambda db: repo.save_worker_state(db, repo.get_session(db, sid), snap, seq)
@@ -384,10 +374,10 @@ class SessionWorker:
 
     async def _end(self) -> dict[str, Any]:
         await self.drain_writes()
-        poses = await self.hub.compute(self.estimator.flush)
         seq = self.processed_seq + 1  # the flush's poses: one past the last raw batch
-        snap = await self.hub.compute(self.estimator.snapshot)
-        row = track_row(self.info.id, seq, poses)
+        pose, track, snap, self.samples_seen = await self.hub.estimators.call(
+            "flush", self.info.id, seq)  # fmt: skip
+        row = track_row_of(self.info.id, seq, track)
         sid = self.info.id
 
         def fn(db: Session) -> None:
@@ -398,50 +388,23 @@ class SessionWorker:
 
         await self.hub.write_retrying(fn)
         self.hub.guides.pop(sid, None)
-        latest = self._latest(poses, seq, None)
-        if latest is not None:
-            await self.hub.bus.publish(pose_channel(sid), latest)
+        if pose is not None:
+            await self.hub.bus.publish(pose_channel(sid), self._stamp(pose, None))
         await self.hub.bus.publish(status_channel(sid), {"type": "status", "session_id": sid,
                                                          "status": "ended"})  # fmt: skip
         if self.hub.settings.refine_at_end and self.info.kind != "survey":
             self.hub.spawn(self.hub.refine(sid))
         return {"type": "ended", "session_id": sid, "last_seq": self.processed_seq,
-                "samples": self.estimator.samples_seen}  # fmt: skip
+                "samples": self.samples_seen}  # fmt: skip
 
-    def _latest(self, poses: PoseBatch, seq: int, received: float | None) -> dict[str, Any] | None:
-        """The newest pose as a floor-frame message (final if the batch made one, else the
-        provisional pose inside the current swing)."""
-        if len(poses):
-            p = poses[len(poses) - 1]
-            heading = float(poses.heading_rad[-1])
-        else:
-            prov = self.estimator.provisional()
-            if prov is None:
-                return None
-            p = prov
-            heading = float("nan")
-        yaw = self.info.frame_yaw_rad
-        c, s = math.cos(yaw), math.sin(yaw)
-        x, y, z = (float(v) for v in p.position_m)
-        o = self.info.frame_origin_m
-        q = qmul(qabout_z(yaw), np.asarray(p.orientation, dtype=np.float64))
-        if not math.isfinite(heading):
-            w, qx, qy, qz = (float(v) for v in q)
-            heading = math.atan2(2 * (w * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
-        else:
-            heading = math.remainder(heading + yaw, math.tau)
-        msg = {
-            "type": "pose", "session_id": self.info.id, "walker_id": self.info.walker_id,
-            "device_id": self.info.device_id, "building_id": self.info.building_id,
-            "floor_id": self.info.floor_id, "seq": seq, "t_s": p.t_s,
-            "position_m": [c * x - s * y + o[0], s * x + c * y + o[1], z + o[2]],
-            "heading_rad": heading, "orientation": [float(v) for v in q],
-            "position_std_m": float(p.position_std_m), "stance": bool(p.stance),
-            "final": bool(p.final), "published_unix_s": time.time(),
-        }  # fmt: skip
+    @staticmethod
+    def _stamp(pose: dict[str, Any], received: float | None) -> dict[str, Any]:
+        """The server's time stamps on a pose message (app.ingest.compute.pose_message), set
+        here as it goes out: its publication and, for a live batch, the batch's arrival."""
+        pose["published_unix_s"] = time.time()
         if received is not None:
-            msg["received_unix_s"] = received
-        return msg
+            pose["received_unix_s"] = received
+        return pose
 
 
 # ------------------------------------------------------------------------------------ hub
@@ -455,7 +418,13 @@ class Hub:
         self.settings = settings
         self.writer = Writer(factory)
         n = settings.cpu_threads or os.cpu_count() or 2
+        # Guidance steps, and the estimators too when they run in this process.
         self.cpu = concurrent.futures.ThreadPoolExecutor(n, thread_name_prefix="estimator")
+        procs = settings.processes if settings.processes >= 0 else (os.cpu_count() or 2)
+        here = ThreadCompute(self.cpu)
+        self.estimators: ThreadCompute | ProcessCompute = (
+            ProcessCompute(procs, here) if procs > 0 else here
+        )
         self.io = concurrent.futures.ThreadPoolExecutor(4, thread_name_prefix="db-read")
         self.workers: dict[int, SessionWorker] = {}
         self.connections: dict[int, Any] = {}  # session id → the DeviceConnection holding it
@@ -464,6 +433,7 @@ class Hub:
         self.uploads: dict[int, dict[str, Any]] = {}
         self.guides: dict[int, SessionGuide] = {}  # session id → its guidance (app.ingest.guide)
         self._refiner: concurrent.futures.ProcessPoolExecutor | None = None
+        self._checkpointer: Checkpointer | None = None  # SQLite files: WAL checkpoints
 
     async def start(self) -> None:
         if self.settings.gil_switch_interval_s > 0:
@@ -472,6 +442,11 @@ class Hub:
             # while the event loop runs Python. A commit of a few statements then took tens of
             # milliseconds: a shorter interval bounds each hand-over.
             sys.setswitchinterval(self.settings.gil_switch_interval_s)
+        url = self.factory.kw["bind"].url
+        if self.settings.row_writer and not (
+            url.get_backend_name() == "sqlite" and url.database in (None, "", ":memory:")
+        ):  # a child cannot open an in-memory database
+            self.writer.rows = RowWriter(url.render_as_string(hide_password=False))
         self.writer.start()
         self.spawn(self._sweep())
         if self.factory.kw["bind"].dialect.name == "sqlite":
@@ -481,6 +456,9 @@ class Hub:
 
             with contextlib.suppress(Exception):
                 await self.read(wal)
+            if url.database not in (None, "", ":memory:"):
+                self._checkpointer = Checkpointer(self.factory.kw["bind"])
+                self._checkpointer.start()
 
     async def stop(self) -> None:
         for w in list(self.workers.values()):
@@ -492,6 +470,9 @@ class Hub:
         for t in list(self._tasks):
             t.cancel()
         await self.writer.stop()
+        await self.estimators.close()
+        if self._checkpointer is not None:
+            self._checkpointer.stop()
         self.cpu.shutdown(wait=False, cancel_futures=True)
         self.io.shutdown(wait=False, cancel_futures=True)
         if self._refiner is not None:
@@ -538,6 +519,13 @@ class Hub:
 
     def lock(self, session_id: int) -> asyncio.Lock:
         return self._locks.setdefault(session_id, asyncio.Lock())
+
+    def start_helpers(self) -> None:
+        """Start the helper processes (estimators, row writer) in the background, if not yet:
+        at a device's first connection, so they load while it authenticates."""
+        self.estimators.start()
+        if self.writer.rows is not None:
+            self.writer.rows.start()
 
     async def worker_for(self, session_id: int) -> SessionWorker:
         """The session's worker: the one in memory, or one restored from the session's
@@ -586,11 +574,11 @@ class Hub:
                     chunks, last, last_t)  # fmt: skip
 
         info, snap, snap_seq, chunks, last, last_t = await self.read(load)
-        est = await self.compute(Estimator.restore, snap) if snap is not None else Estimator()
+        opened = await self.estimators.open(session_id, info, snap)
+        opened.add_done_callback(_log_open_failure)
         w = SessionWorker(
             self,
             info,
-            est,
             processed_seq=snap_seq,
             next_seq=(last + 1) if last is not None else 0,
             last_t_s=last_t,
@@ -674,6 +662,12 @@ class Hub:
                                                          "status": "timed_out"})  # fmt: skip
 
 
+def _log_open_failure(fut: asyncio.Future[Any]) -> None:
+    """A session's estimator that could not be restored (its steps fail after it, naming it)."""
+    if not fut.cancelled() and fut.exception() is not None:
+        log.error("estimator not restored: %s", fut.exception())
+
+
 def _aware(t: dt.datetime) -> dt.datetime:
     return t if t.tzinfo is not None else t.replace(tzinfo=dt.UTC)
 
@@ -681,7 +675,7 @@ def _aware(t: dt.datetime) -> dt.datetime:
 def _transient(e: Exception) -> bool:
     from sqlalchemy.exc import DBAPIError, OperationalError
 
-    return isinstance(e, OperationalError) or (
+    return isinstance(e, OperationalError) or bool(getattr(e, "transient", False)) or (
         isinstance(e, DBAPIError) and e.connection_invalidated
     )
 
@@ -693,7 +687,10 @@ def raw_store_fn(session_id: int, batch: Batch) -> RawBatch:
 
 def track_row(session_id: int, seq: int, poses: PoseBatch) -> repo.TrackChunkRow:
     """A batch's poses as the writer's bulk row (every field, exactly)."""
-    t0 = float(poses.t_s[0]) if len(poses) else 0.0
-    t1 = float(poses.t_s[-1]) if len(poses) else 0.0
-    return repo.TrackChunkRow(session_id, seq, pack_arrays(pose_arrays(poses)), t0, t1,
-                              len(poses))  # fmt: skip
+    return track_row_of(session_id, seq, track_data(poses))
+
+
+def track_row_of(session_id: int, seq: int, track: TrackData) -> repo.TrackChunkRow:
+    """A track chunk packed by the estimator (app.ingest.compute.track_data) as a bulk row."""
+    data, t0, t1, n = track
+    return repo.TrackChunkRow(session_id, seq, data, t0, t1, n)

@@ -83,6 +83,9 @@ class Batch:
 
     seq: int
     samples: Samples
+    # The binary message it was decoded from, if any: what the server hands its helper processes
+    # (app.ingest.pipes), one bytes object instead of five pickled arrays.
+    wire: bytes | None = field(default=None, compare=False, repr=False)
 
 
 @dataclass(frozen=True)
@@ -444,7 +447,7 @@ def decode_binary(data: bytes) -> Batch:
                             f"layout says {pos})")  # fmt: skip
     samples = Samples(t_s, acc, gyr, mag, mts)
     check_samples(samples)
-    return Batch(int(seq), samples)
+    return Batch(int(seq), samples, bytes(data))
 
 
 # --------------------------------------------------------------------------------- validation

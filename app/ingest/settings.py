@@ -8,7 +8,9 @@
 | ``LODESTONE_REFINER_NICE``        | ``refiner_nice``        | 10 (refiner process niceness) |
 | ``LODESTONE_DEVICE_OFFLINE_S``    | ``device_offline_s``    | 60 (silence → device_offline) |
 | ``LODESTONE_SNAPSHOT_EVERY``      | ``snapshot_every``      | 50 batches |
+| ``LODESTONE_INGEST_PROCESSES``    | ``processes``           | -1 (one per CPU; 0: threads) |
 | ``LODESTONE_INGEST_THREADS``      | ``cpu_threads``         | the number of CPUs |
+| ``LODESTONE_ROW_WRITER``          | ``row_writer``          | 1 (rows stored by a child) |
 | ``LODESTONE_MAX_MESSAGES_PER_S``  | ``max_messages_per_s``  | 200 (burst twice that) |
 | ``LODESTONE_MAX_SAMPLES_PER_S``   | ``max_samples_per_s``   | 20000 (100 × 200 Hz; burst 2×) |
 | ``LODESTONE_QUEUE_BATCHES``       | ``queue_batches``       | 64 (per session queue bound) |
@@ -25,7 +27,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 PREFIX = "LODESTONE_"
-_NAMES = {"cpu_threads": "INGEST_THREADS"}
+_NAMES = {"cpu_threads": "INGEST_THREADS", "processes": "INGEST_PROCESSES"}
 
 
 @dataclass(frozen=True)
@@ -35,7 +37,9 @@ class IngestSettings:
     device_offline_s: float = 60.0
     sweep_interval_s: float = 5.0
     snapshot_every: int = 50
+    processes: int = -1  # estimator processes (app.ingest.compute); -1: os.cpu_count()
     cpu_threads: int = 0  # 0: os.cpu_count()
+    row_writer: bool = True  # raw and track rows stored by a child (app.ingest.rowwriter)
     max_messages_per_s: float = 200.0
     max_samples_per_s: float = 20000.0
     max_errors_per_min: int = 120  # beyond, the connection is closed (1008)

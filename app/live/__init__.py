@@ -85,28 +85,58 @@ class _QueueSubscription:
             yield await self.queue.get()
 
 
+def _is_glob(pattern: str) -> bool:
+    return any(c in pattern for c in "*?[")
+
+
 class InProcessBus:
-    """Fan-out inside one process; ``publish`` never waits for a follower."""
+    """Fan-out inside one process; ``publish`` never waits for a follower.
+
+    A subscription to a plain channel name (each device connection follows its own session's
+    guidance) is found by a dictionary look-up; only glob patterns (a dashboard following
+    ``session:*:pose``) are matched one by one, so a publish costs the followers of its channel
+    and the globs, not every subscription there is."""
 
     def __init__(self) -> None:
         self._subs: set[_QueueSubscription] = set()
+        self._exact: dict[str, set[_QueueSubscription]] = {}
+        self._globs: set[_QueueSubscription] = set()
 
     async def publish(self, channel: str, message: dict[str, Any]) -> None:
-        for sub in list(self._subs):
-            if sub.matches(channel):
-                sub.offer((channel, message))
+        item = (channel, message)
+        exact = self._exact.get(channel)
+        if exact:
+            for sub in list(exact):
+                sub.offer(item)
+        for sub in list(self._globs):
+            if sub.matches(channel) and not (exact and sub in exact):
+                sub.offer(item)
 
     @contextlib.asynccontextmanager
     async def subscribe(self, *patterns: str) -> AsyncIterator[Subscription]:
         sub = _QueueSubscription(patterns)
         self._subs.add(sub)
+        plain = [p for p in patterns if not _is_glob(p)]
+        if len(plain) < len(patterns):
+            self._globs.add(sub)
+        for p in plain:
+            self._exact.setdefault(p, set()).add(sub)
         try:
             yield sub
         finally:
             self._subs.discard(sub)
+            self._globs.discard(sub)
+            for p in plain:
+                subs = self._exact.get(p)
+                if subs is not None:
+                    subs.discard(sub)
+                    if not subs:
+                        del self._exact[p]
 
     async def close(self) -> None:
         self._subs.clear()
+        self._exact.clear()
+        self._globs.clear()
 
 
 class RedisBus:
