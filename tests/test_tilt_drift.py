@@ -4,6 +4,7 @@ rest, and the mid-swing tilt the velocity drift shows (``zupt.tilt_from_drift``)
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from hypothesis import given, settings
@@ -16,7 +17,9 @@ G = 9.80665
 PROPS = settings(derandomize=True, max_examples=30, deadline=None)
 
 
-def _swing(bx: float, by: float, n: int = 200, rest: int = 20, dt: float = 0.004):
+def _swing(
+    bx: float, by: float, n: int = 200, rest: int = 20, dt: float = 0.004
+) -> tuple[Any, ...]:
     """A level sensor swinging forward (velocity 0 → 3 m/s → 0) whose estimated attitude carries
     the tilt error ψ(t) = (bx, by) · 4 f (1 − f) (f = t/T: a steady rate), zero at both rests."""
     m = n + rest
@@ -33,7 +36,7 @@ def _swing(bx: float, by: float, n: int = 200, rest: int = 20, dt: float = 0.004
     return t, np.full(m, dt), q, sw_acc, sw_rate, sw_v, n - 1, m, acc_true
 
 
-def _run(bx: float, by: float, profile: bool):
+def _run(bx: float, by: float, profile: bool) -> tuple[Any, Any, int]:
     t, dt, q, acc, rate, v, j, m, acc_true = _swing(bx, by)
     q_now = q[-1].copy()
     _remove_tilt_drift(
