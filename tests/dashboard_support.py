@@ -11,6 +11,7 @@ import re
 import shutil
 import subprocess
 import threading
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -41,6 +42,34 @@ def need_chromium() -> None:
     if os.environ.get("CI") == "true":
         pytest.fail(msg)
     pytest.skip(msg)
+
+
+@contextlib.contextmanager
+def running_server(tmp_path_factory: pytest.TempPathFactory, name: str) -> Iterator[Server]:
+    """A server (its own process and data folder) for one test module."""
+    s = Server(tmp_path_factory.mktemp(name))
+    s.start()
+    try:
+        yield s
+    finally:
+        s.stop()
+
+
+def launched_browser() -> Iterator[Any]:
+    """Debian's chromium, headless with SwiftShader, for a module's ``browser`` fixture
+    (``yield from launched_browser()``); skips loudly where chromium is missing."""
+    need_chromium()
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+def new_page(browser: Any) -> Any:
+    """A page in a context of its own (its own cookies: one login), the screenshots' size."""
+    return browser.new_context(viewport={"width": 1600, "height": 900}).new_page()
 
 
 @dataclass
@@ -204,7 +233,8 @@ def open_tab(page: Any, name: str) -> None:
     page.get_by_role("tab", name=name, exact=True).click()
 
 
-__all__ = ["CHROMIUM", "CHROMIUM_ARGS", "math", "db_session", "dismiss_notices",
+__all__ = ["CHROMIUM", "CHROMIUM_ARGS", "math", "db_session", "dismiss_notices", "running_server",
+           "launched_browser", "new_page",
            "need_chromium", "make_dash_world", "stream", "stream_in_background", "login", "shot",
            "wait_text", "field", "fill", "choose", "click_floor", "open_tab", "DashWorld",
            "Server"]  # fmt: skip

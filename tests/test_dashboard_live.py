@@ -14,17 +14,19 @@ import pytest
 import websockets
 
 from tests.dashboard_support import (
-    CHROMIUM,
-    CHROMIUM_ARGS,
     PASSWORD,
     DashWorld,
     Server,
+    choose,
+    launched_browser,
     login,
     make_dash_world,
-    need_chromium,
+    new_page,
+    running_server,
     shot,
     stream,
     stream_in_background,
+    wait_text,
 )
 
 SUBPROTOCOL = "viser-v1.1.1"
@@ -33,16 +35,11 @@ MATCH_BUTTON = "DTW matches of the estimator"
 
 @pytest.fixture(scope="module")
 def env(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Server, DashWorld]]:
-    s = Server(tmp_path_factory.mktemp("dashboard"))
-    s.start()
-    try:
+    with running_server(tmp_path_factory, "dashboard") as s:
         world = make_dash_world(s)
         _survey_maps(s)  # maps of the first edges of R1
         stream(s, world, 30.0, float("inf"))  # a past session, for the replay
         yield s, world
-    finally:
-        s.stop()
-
 
 MAPPED = ("n-north-entrance", "j-nw", "j-nc", "j-cl")  # e-vestibule, e-n-1, e-c-1
 
@@ -70,17 +67,7 @@ def _survey_maps(server: Server) -> None:
 
 @pytest.fixture(scope="module")
 def browser() -> Iterator[Any]:
-    need_chromium()
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-        yield b
-        b.close()
-
-
-def _page(browser: Any) -> Any:
-    return browser.new_context(viewport={"width": 1600, "height": 900}).new_page()
+    yield from launched_browser()
 
 
 def _walker_line(page: Any, name: str) -> str:
@@ -149,7 +136,7 @@ def test_without_login_the_page_and_socket_deliver_nothing(env: tuple[Server, Da
 def test_caregiver_sees_their_walker_move_live(env: tuple[Server, DashWorld], browser: Any) -> None:
     server, world = env
     streamer = stream_in_background(server, world, 40.0, 2.0)
-    page = _page(browser)
+    page = new_page(browser)
     login(page, server.http, "carol")
     deadline = time.monotonic() + 30
     first = _walker_line(page, "Walker Ada")
@@ -168,7 +155,7 @@ def test_caregiver_sees_their_walker_move_live(env: tuple[Server, DashWorld], br
     time.sleep(2.0)
     shot(page, "caregiver-live")
     # Bob, another caregiver, sees nothing of Walker Ada while she streams.
-    other = _page(browser)
+    other = new_page(browser)
     login(other, server.http, "bob")
     other.get_by_text("Walker Bea").first.wait_for(timeout=10_000)
     time.sleep(3.0)
@@ -182,14 +169,14 @@ def test_caregiver_sees_their_walker_move_live(env: tuple[Server, DashWorld], br
 
 def test_replay_a_past_session_to_its_end(env: tuple[Server, DashWorld], browser: Any) -> None:
     server, _ = env
-    page = _page(browser)
+    page = new_page(browser)
     login(page, server.http, "carol")
     label = re.compile(r"^#(\d+) Walker Ada .*\(ended\)")
-    _choose(page, "Session", label)
+    choose(page, "Session", label)
     sid = label.search(page.get_by_label("Session", exact=True).input_value())
     assert sid, page.get_by_label("Session", exact=True).input_value()
     page.get_by_text("Replay: paused").wait_for(timeout=10_000)
-    _choose(page, "Speed", "64×")
+    choose(page, "Speed", "64×")
     page.get_by_role("button", name="Play").click()
     page.get_by_text("Replay finished").wait_for(timeout=30_000)
     text = page.inner_text("body")
@@ -199,7 +186,7 @@ def test_replay_a_past_session_to_its_end(env: tuple[Server, DashWorld], browser
     # records, pushed batch by batch here (not through web.matchcost) with each edge map.
     # (Whether the matches are right is the estimator's business: see docs/dashboard.md.)
     page.get_by_role("button", name=MATCH_BUTTON).click()
-    text = _wait(page, r"matching steps against", 180)
+    text = wait_text(page, r"matching steps against", 180).string
     m = re.search(r"(\d+) matching steps against (\d+) edge maps \(best edge each step\): "
                   r"(\d+) accepted", text)  # fmt: skip
     assert m, text
@@ -217,16 +204,6 @@ def test_replay_a_past_session_to_its_end(env: tuple[Server, DashWorld], browser
     time.sleep(1.0)
     shot(page, "caregiver-replay", panel_at=MATCH_BUTTON)
     page.context.close()
-
-
-def _wait(page: Any, pattern: str, timeout_s: float) -> str:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        text = page.inner_text("body")
-        if re.search(pattern, text):
-            return str(text)
-        time.sleep(0.3)
-    raise AssertionError(f"{pattern!r} never appeared: {page.inner_text('body')}")
 
 
 def _estimator_matches(server: Server, session_id: int) -> list[tuple[Any, ...]]:
@@ -280,9 +257,3 @@ def _best_per_step(rows: list[tuple[Any, ...]]) -> list[tuple[Any, ...]]:
         if cur is None or (r[4], -r[2]) > (cur[4], -cur[2]):
             by_t[r[0]] = r
     return [by_t[t] for t in sorted(by_t)]
-
-
-def _choose(page: Any, label: str, option: Any) -> None:
-    """Pick ``option`` in viser's dropdown labelled ``label`` (a Mantine select)."""
-    page.get_by_label(label, exact=True).click()
-    page.get_by_role("option", name=option).first.click()

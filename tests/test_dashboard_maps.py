@@ -28,8 +28,6 @@ import numpy as np
 import pytest
 
 from tests.dashboard_support import (
-    CHROMIUM,
-    CHROMIUM_ARGS,
     PASSWORD,
     DashWorld,
     Server,
@@ -38,10 +36,12 @@ from tests.dashboard_support import (
     db_session,
     dismiss_notices,
     fill,
+    launched_browser,
     login,
     make_dash_world,
-    need_chromium,
+    new_page,
     open_tab,
+    running_server,
     shot,
     wait_text,
 )
@@ -90,9 +90,7 @@ def _seed_maps(server: Server, world: DashWorld) -> int:
 def env(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Server, DashWorld, int]]:
     from maps import repository as repo
 
-    s = Server(tmp_path_factory.mktemp("surveyor-maps"))
-    s.start()
-    try:
+    with running_server(tmp_path_factory, "surveyor-maps") as s:
         world = make_dash_world(s)
         with db_session(s.database_url) as db:
             repo.create_user(db, "root", PASSWORD, "admin")
@@ -100,23 +98,11 @@ def env(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Server, Dash
             db.commit()
         world.users["survey_device"] = token
         yield s, world, _seed_maps(s, world)
-    finally:
-        s.stop()
 
 
 @pytest.fixture(scope="module")
 def browser() -> Iterator[Any]:
-    need_chromium()
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-        yield b
-        b.close()
-
-
-def _page(browser: Any) -> Any:
-    return browser.new_context(viewport={"width": 1600, "height": 900}).new_page()
+    yield from launched_browser()
 
 
 def _floor_row(server: Server, world: DashWorld) -> dict[str, Any]:
@@ -148,7 +134,7 @@ def test_upload_a_plan_and_set_its_scale(env: tuple[Server, DashWorld, int], bro
     bogus = tmp_path / "plan.png.txt"
     bogus.write_bytes(b"not an image at all")
     before = _floor_row(server, world)
-    page = _page(browser)
+    page = new_page(browser)
     login(page, server.http, "sue")
     dismiss_notices(page)
     open_tab(page, "Plan")
@@ -206,7 +192,7 @@ def test_look_at_an_edge_map_and_restore_a_version(env: tuple[Server, DashWorld,
     from maps import repository as repo
 
     server, _, edge_id = env
-    page = _page(browser)
+    page = new_page(browser)
     login(page, server.http, "sue")
     dismiss_notices(page)
     open_tab(page, "Map")
@@ -269,7 +255,7 @@ def test_record_a_survey_from_the_dashboard(env: tuple[Server, DashWorld, int],
     server, world, edge_id = env
     w = simulate_survey(building(), EDGE, seed=4, sensors=calibrated_suite())
     marks = w.meta["marks"]
-    page = _page(browser)
+    page = new_page(browser)
     login(page, server.http, "sue")
     dismiss_notices(page)
     open_tab(page, "Survey")
@@ -356,7 +342,7 @@ def test_record_a_survey_from_the_dashboard(env: tuple[Server, DashWorld, int],
 def test_admin_switches_between_live_view_and_editor(env: tuple[Server, DashWorld, int],
                                                      browser: Any) -> None:  # fmt: skip
     server, _, _ = env
-    page = _page(browser)
+    page = new_page(browser)
     login(page, server.http, "root")
     wait_text(page, r"Showing: Live view")
     wait_text(page, r"Walker Ada")  # an admin's live view shows every walker
