@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -41,21 +42,42 @@ def _rank(s: Any) -> tuple[bool, float, int]:
     return (running, max(s.pose_wall_s, s.status_wall_s), s.session_id)
 
 
+def updated(pose: dict[str, Any]) -> str:
+    """When the server published the pose shown, local time to 0.1 s (" · updated 14:03:21.4"):
+    a caregiver sees how fresh it is, and bench/dashboard.py reads how far the browser is behind
+    the live position from it."""
+    t = pose.get("published_unix_s")
+    if not isinstance(t, int | float) or not math.isfinite(t):
+        return ""
+    tenths = round(t * 10.0)  # rounded first: never "…:60.0"
+    lt = time.localtime(tenths // 10)
+    return f" · updated {lt.tm_hour:02d}:{lt.tm_min:02d}:{lt.tm_sec:02d}.{tenths % 10}"
+
+
 class WalkerGlyph:
-    """One walker's marker, heading, uncertainty circle, trail, route and label."""
+    """One walker's marker, heading, uncertainty circle, trail, route and label.
+
+    The marker, heading and circle hang under one frame at the walker's place (the heading
+    under a sub-frame turned by it), so that a move is a transform update (and the label's
+    place), not new line geometry, which a browser rendering WebGL on the CPU rebuilt per frame
+    and walker (bench/dashboard.py). The circle is redrawn only when the 1σ changes by 5 % or
+    more, the trail only when it has changed (a point every ``TRAIL_STEP_M``)."""
 
     def __init__(self, scene: viser.SceneApi, root: str, name: str, rgb: tuple[int, int, int],
                  label_below: bool = False):  # fmt: skip
         self.rgb = rgb
+        self.frame = scene.add_frame(root, show_axes=False)
+        self.turn = scene.add_frame(f"{root}/turn", show_axes=False)
         self.body = scene.add_icosphere(f"{root}/body", radius=0.8, color=rgb,
                                         position=(0, 0, 0.2), cast_shadow=False)  # fmt: skip
         self.heading = scene.add_line_segments(
-            f"{root}/heading",
-            np.zeros((1, 2, 3), np.float32),
+            f"{root}/turn/heading",
+            np.array([[[0.0, 0.0, 0.3], [2.5, 0.0, 0.3]]], np.float32),
             colors=rgb,
             thickness=6.0,
             thickness_units="screen",
         )
+        self.sigma_m = 1.0
         self.sigma = scene.add_line_segments(
             f"{root}/sigma",
             circle_segments(0, 0, 1.0),
@@ -64,42 +86,49 @@ class WalkerGlyph:
             thickness_units="screen",
         )
         self.trail = scene.add_line_segments(
-            f"{root}/trail",
+            f"{root}-trail",
             polyline_segments([]),
             colors=rgb,
             thickness=2.5,
             thickness_units="screen",
         )
         self.route = scene.add_line_segments(
-            f"{root}/route",
+            f"{root}-route",
             polyline_segments([]),
             colors=(250, 170, 0),
             thickness=5.0,
             thickness_units="screen",
             visible=False,
         )
+        # (a replay's label below its marker, a live walker's above: never drawn over each other)
+        # (outside the frame: viser drew no label at all once one hung under a moving frame)
         self.label = scene.add_label(
-            f"{root}/label",
+            f"{root}-label",
             name,
             position=(0, 0, 1.0),
             font_screen_scale=1.4,
             anchor="top-center" if label_below else "bottom-center",
         )
-        # (a replay's label below its marker, a live walker's above: never drawn over each other)
         self.label_dy = -1.0 if label_below else 1.0
-        self.handles = [self.body, self.heading, self.sigma, self.trail, self.route, self.label]
+        self.handles = [self.frame, self.trail, self.route, self.label]
+        self.trail_key: tuple[Any, ...] = ()
 
     def show(self, x: float, y: float, heading: float, std_m: float,
              trail: list[tuple[float, float]] | np.ndarray, label: str) -> None:  # fmt: skip
-        self.body.position = (x, y, 0.2)
+        self.frame.position = (x, y, 0.0)
+        heading = heading if math.isfinite(heading) else 0.0
+        self.turn.wxyz = (math.cos(heading / 2), 0.0, 0.0, math.sin(heading / 2))
+        r = max(std_m, 0.05)  # 1σ, isotropic
+        if abs(r - self.sigma_m) >= 0.05 * self.sigma_m:
+            self.sigma.points = circle_segments(0, 0, r)
+            self.sigma_m = r
         self.label.position = (x, y + self.label_dy, 1.0)
         self.label.text = label
-        heading = heading if math.isfinite(heading) else 0.0
-        hx, hy = x + 2.5 * math.cos(heading), y + 2.5 * math.sin(heading)
-        self.heading.points = np.array([[[x, y, 0.3], [hx, hy, 0.3]]], np.float32)
-        self.sigma.points = circle_segments(x, y, max(std_m, 0.05))  # 1σ, isotropic
-        self.trail.points = polyline_segments(trail)
-        for h in self.handles[:4] + [self.label]:
+        key = (len(trail), tuple(map(float, trail[-1])) if len(trail) else ())
+        if key != self.trail_key:  # redrawn only when it has changed
+            self.trail.points = polyline_segments(trail)
+            self.trail_key = key
+        for h in (self.frame, self.trail, self.label):
             h.visible = True
 
     def set_route(self, route_m: list[list[float]] | None) -> None:
@@ -232,7 +261,7 @@ class CaregiverView:
                 if pose is not None:
                     p = pose.get("position_m") or [0.0, 0.0]
                     sd = float(pose.get("position_std_m", 0.0))
-                    where = f" — x {p[0]:.1f} m, y {p[1]:.1f} m ±{sd:.1f} m"
+                    where = f" — x {p[0]:.1f} m, y {p[1]:.1f} m ±{sd:.1f} m{updated(pose)}"
                 if s.instruction:
                     instr = f"<br>next: “{s.instruction}”"
                 lines.append(f"- **{name}** — {STATUS_MARK[conn]}{where}{instr}")

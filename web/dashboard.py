@@ -24,6 +24,8 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
+import os
 import secrets
 import threading
 import time
@@ -48,10 +50,25 @@ log = logging.getLogger("lodestone.web")
 SUBPROTOCOL = "viser-v1.1.1"
 COOKIE = "lodestone_session"
 PREFIX = "/dashboard"
-FRAME_HZ = 15.0  # screen updates per second: poses are coalesced to the newest per frame
+
+
+def _env_float(name: str, default: float) -> float:
+    """A setting from the environment (bench/dashboard.py compares values), else its default."""
+    raw = os.environ.get(name, "")
+    try:
+        return float(raw) if raw else default
+    except ValueError:
+        raise ValueError(f"{name} must be a number, got {raw!r}") from None
+
+
+FRAME_HZ = _env_float("LODESTONE_DASHBOARD_FRAME_HZ", 10.0)
+"""Screen updates per second: poses are coalesced to the newest per frame."""
 STALE_AFTER_S = 3.0  # no pose for this long: "stale"
 OFFLINE_AFTER_S = 30.0  # or disconnected: "offline"
 TRAIL_POINTS = 600
+TRAIL_STEP_M = _env_float("LODESTONE_DASHBOARD_TRAIL_STEP_M", 0.5)
+"""A pose is added to the trail only this far (m) from the trail's last point (0: every pose):
+the trail is redrawn only when it grows (the marker, 0.8 m across, covers the gap)."""
 
 
 class Bus(Protocol):
@@ -295,9 +312,12 @@ class Dashboard:
                 if s.status not in {"active", "connected"}:
                     s.status = "active"
                 p = m.get("position_m") or [0.0, 0.0]
+                x, y = float(p[0]), float(p[1])
                 assert s.trail is not None
-                s.trail.append((float(p[0]), float(p[1])))
-                del s.trail[:-TRAIL_POINTS]
+                if not s.trail or math.hypot(x - s.trail[-1][0],
+                                             y - s.trail[-1][1]) >= TRAIL_STEP_M:  # fmt: skip
+                    s.trail.append((x, y))
+                    del s.trail[:-TRAIL_POINTS]
             elif kind == "status":
                 s.status, s.status_wall_s = str(m.get("status", "")), now
             elif kind == "event":

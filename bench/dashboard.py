@@ -1,0 +1,482 @@
+"""The dashboard under load (issue 7, bar 4): N walkers' devices streaming at real time and K
+logged-in caregiver browsers, each following one of its walkers, against one server process.
+
+    .venv/bin/python bench/dashboard.py [--walkers 20] [--browsers 5] [--seconds 40] [--json]
+    .venv/bin/python bench/dashboard.py --write-docs docs/benchmarks.md
+
+The server (uvicorn, SQLite, the in-process live bus, the dashboard) runs in another process;
+the devices (``app.device_client.DeviceClient``, as bench/ingest.py streams them: 200 Hz,
+20-sample batches, real time, each its own session) in a thread of this one; each browser is its
+own headless Debian chromium (SwiftShader WebGL) driven by playwright, logged in as its own
+caregiver, linked to N/K walkers, following the first.
+
+Ingest, as bench/ingest.py measures it: p50/p99 from a batch's arrival at the server to its pose
+on the live bus (server clock) and lost samples (sent − stored). Browser lag: once a second the
+page's own text is read (``Date.now()`` and ``document.body.innerText`` in one call): each
+walker line says when the server published the pose it shows (``· updated HH:MM:SS.s``, see
+web/caregiver.py), matched to that walker's poses as the device received them (their
+``published_unix_s``); lag = (newest pose published by then) − (the pose shown), per walker line
+on the page, so 0 when the page shows the newest. Lines without a pose yet, after the first
+``--settle`` seconds, count as *missing*. CPU: the server process's and the whole machine's
+busy time, from /proc, over the streaming wall time (100 % = one core). A protocol-level reader
+(no browser) of the first caregiver's view gives the server's and relay's share of the lag.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import bisect
+import contextlib
+import datetime as dt
+import json
+import os
+import platform
+import re
+import sys
+import tempfile
+import threading
+import time
+import urllib.request
+from pathlib import Path
+from typing import Any
+
+_HERE = Path(__file__).resolve().parent
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
+_ROOT = _HERE.parent
+if str(_ROOT) not in sys.path:
+    sys.path.insert(0, str(_ROOT))
+
+import numpy as np  # noqa: E402
+
+from app.device_client import DeviceClient  # noqa: E402
+from app.docs_sections import write_section  # noqa: E402
+from bench.ingest import BAR_P99_MS, _cpu_s, _free_port, _start_server, _stored_samples  # noqa: E402
+
+BAR_LAG_S = 1.0
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--headless=new", "--no-sandbox", "--enable-unsafe-swiftshader",
+                 "--use-angle=swiftshader", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync", "--no-first-run"]  # fmt: skip
+PASSWORD = "bench-dashboard-pw"
+UPDATED = re.compile(r"\*?\*?(Walker \d+)\*?\*? — .*?· updated (\d\d):(\d\d):(\d\d)\.(\d)")
+
+
+def _prepare(db_url: str, data_dir: Path, walkers: int, browsers: int) -> dict[str, Any]:
+    """The demo building with its drawn plan; ``browsers`` caregivers, ``walkers`` walkers each
+    with a device, walker i linked to caregiver i mod K; one more device for the warm-up."""
+    from estimator.sim.building import building_geojson, demo_building
+    from maps import repository as repo
+    from maps.db import make_engine, session_factory, upgrade
+    from maps.formats.geojson import import_building
+    from maps.storage import FloorPlanStore
+    from web.plans import render_plan
+
+    engine = make_engine(db_url)
+    upgrade(engine)
+    b = demo_building()
+    with session_factory(engine)() as db:
+        building = import_building(db, building_geojson(b), author="bench")
+        floor = repo.list_floors(db, building.id)[0]
+        png, georef = render_plan(b.floors[0].walls_m, 0.05, title=b.floors[0].name)
+        repo.set_floor_plan(db, floor, FloorPlanStore(data_dir / "floorplans").save(png))
+        repo.update_floor(db, floor, **georef)
+        carers = [repo.create_user(db, f"carer{k}", PASSWORD, "caregiver") for k in range(browsers)]
+        names, tokens = [], []
+        for i in range(walkers):
+            w = repo.create_walker(db, f"Walker {i:02d}")
+            repo.link_caregiver(db, w.id, carers[i % browsers].id)
+            tokens.append(repo.create_device(db, f"foot-{i:02d}", walker_id=w.id)[1])
+            names.append(w.name)
+        warm = repo.create_device(db, "warm-up")[1]
+        db.commit()
+        out = {"floor_id": floor.id, "names": names, "tokens": tokens, "warm": warm,
+               "carers": [c.username for c in carers]}  # fmt: skip
+    engine.dispose()
+    return out
+
+
+def _chromium_cpu() -> dict[int, float]:
+    """User + system CPU s of each chromium process started (through playwright) by this one."""
+    out = {}
+    me = os.getpid()
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            if "chrom" in (d / "comm").read_text() and _descends_from(int(d.name), me):
+                out[int(d.name)] = _cpu_s(int(d.name))
+        except OSError:
+            continue
+    return out
+
+
+def _machine_busy_s() -> float:
+    """CPU seconds the whole machine has been busy (all cores, from /proc/stat)."""
+    v = [int(x) for x in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
+    return (sum(v[:8]) - v[3] - v[4]) / os.sysconf("SC_CLK_TCK")
+
+
+def _share_priority(pids: Any) -> None:
+    """Give the browsers this process's scheduling priority. Chromium starts its processes in
+    sessions of their own (so autogroups of their own, at the default weight) and lowers its
+    renderers' nice; run under /tmp/prof/prio.sh, the server would then get priority over the
+    browsers and other work on the machine over both. Best effort (needs the right)."""
+    mine = Path("/proc/self/autogroup").read_text().split("nice")[-1].strip()
+    for pid in pids:
+        with contextlib.suppress(OSError, ValueError):
+            Path(f"/proc/{pid}/autogroup").write_text(mine)
+        with contextlib.suppress(OSError):
+            os.setpriority(os.PRIO_PROCESS, pid, os.getpriority(os.PRIO_PROCESS, 0))
+
+
+def _descends_from(pid: int, ancestor: int) -> bool:
+    for _ in range(64):
+        if pid == ancestor:
+            return True
+        if pid <= 1:
+            return False
+        stat = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        pid = int(stat[1])
+    return False
+
+
+def _login(page: Any, base: str, username: str, follow: str) -> None:
+    page.goto(base + "/dashboard/")
+    page.wait_for_url("**/dashboard/login")
+    page.fill("#username", username)
+    page.fill("#password", PASSWORD)
+    page.click("#submit")
+    page.wait_for_url("**/dashboard/")
+    page.get_by_text(f"Logged in as {username}").wait_for(timeout=120_000)
+    box = page.get_by_label("Follow", exact=True)
+    for _ in range(5):  # a loaded machine: the dropdown may not open or settle at once
+        try:
+            box.click(timeout=30_000)
+            page.get_by_role("option", name=follow).first.click(timeout=30_000)
+        except Exception:  # noqa: BLE001 (retried; the last failure is raised below)
+            page.keyboard.press("Escape")
+        if box.input_value() == follow:
+            return
+    raise RuntimeError(f"{username}: could not choose {follow!r} in Follow")
+
+
+def _shown_unix_s(h: str, m: str, s: str, tenth: str, near_unix_s: float) -> float:
+    """The local clock time a page shows, as unix time (the day of ``near_unix_s``, ±1 day)."""
+    day = dt.datetime.fromtimestamp(near_unix_s).replace(hour=int(h), minute=int(m),
+                                                         second=int(s), microsecond=0)  # fmt: skip
+    t = day.timestamp() + int(tenth) / 10.0
+    return min((t + k * 86400.0 for k in (-1, 0, 1)), key=lambda v: abs(v - near_unix_s))
+
+
+def _token(base: str, username: str) -> str:
+    req = urllib.request.Request(base + "/api/auth/login", method="POST",
+                                 data=json.dumps({"username": username,
+                                                  "password": PASSWORD}).encode(),
+                                 headers={"Content-Type": "application/json"})  # fmt: skip
+    with urllib.request.urlopen(req, timeout=30) as r:
+        return str(json.loads(r.read())["access_token"])
+
+
+RAW_UPDATED = re.compile(rb"(Walker \d+)\*\* \xe2\x80\x94 [^\n]*?\xc2\xb7 updated "
+                         rb"(\d\d):(\d\d):(\d\d)\.(\d)")  # fmt: skip
+
+
+def _raw_reader(url: str, cookie: str, stop: threading.Event,
+                out: list[tuple[float, str, float]]) -> None:  # fmt: skip
+    """A protocol-level client of the dashboard (no browser): every message window viser
+    sends through the relay is decoded (zstd msgpack, viser's wire format) and each walker
+    line's ``updated`` stamp recorded with the wall time it arrived, to tell the server's and
+    relay's share of the lag from the browser's."""
+    import msgspec
+    import zstandard
+    from websockets.sync.client import connect
+
+    dz = zstandard.ZstdDecompressor()
+    with connect(url, subprotocols=["viser-v1.1.1"],  # type: ignore[list-item]
+                 additional_headers={"Cookie": f"lodestone_session={cookie}"},
+                 max_size=None, open_timeout=60) as ws:  # fmt: skip
+        # viser counts a client as connected at its first camera message (as a page sends it).
+        ws.send(msgspec.msgpack.encode({
+            "type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0],
+            "position": [0.0, 0.0, 60.0], "fov": 1.3, "near": 0.01, "far": 1000.0,
+            "image_height": 900, "image_width": 1600, "look_at": [0.0, 0.0, 0.0],
+            "up_direction": [0.0, 1.0, 0.0]}))  # fmt: skip
+        while not stop.is_set():
+            try:
+                msg = ws.recv(timeout=0.5)
+            except TimeoutError:
+                continue
+            got = time.time()
+            if not isinstance(msg, bytes) or len(msg) < 16:
+                continue
+            n_in = int.from_bytes(msg[0:8], "little")
+            n_c = int.from_bytes(msg[8:16], "little")
+            inner = dz.decompress(msg[16 : 16 + n_c], max_output_size=n_in)
+            for m in RAW_UPDATED.finditer(inner):
+                name = m.group(1).decode()
+                h, mi, sec, tenth = (g.decode() for g in m.groups()[1:])
+                out.append((got, name, _shown_unix_s(h, mi, sec, tenth, got)))
+
+
+def run_bench(walkers: int, browsers: int, seconds: float, settle_s: float = 8.0, seed: int = 1,
+              server_env: dict[str, str] | None = None) -> dict[str, Any]:  # fmt: skip
+    from playwright.sync_api import sync_playwright
+
+    from estimator.sim.building import demo_building
+    from estimator.sim.walk import simulate_walk
+
+    if not Path(CHROMIUM).exists():
+        raise SystemExit(f"{CHROMIUM} is missing (apt-get install -y chromium)")
+    w = simulate_walk(demo_building(), "R1", seed=seed)
+    n = int(np.searchsorted(w.samples.t_s, w.samples.t_s[0] + seconds))
+    samples = w.samples.slice(0, n)
+    fr = w.meta["estimator_frame"]
+    frame = {"origin_m": fr["origin_m"], "yaw_rad": fr["yaw_rad"]}
+    with tempfile.TemporaryDirectory(prefix="lodestone-bench-dash-") as d:
+        data = Path(d)
+        db_url = f"sqlite:///{data / 'lodestone.db'}"
+        world = _prepare(db_url, data, walkers, browsers)
+        port = _free_port()
+        base = f"http://127.0.0.1:{port}"
+        env = {**os.environ, "LODESTONE_DATA_DIR": str(data), "LODESTONE_DATABASE_URL": db_url}
+        env.pop("LODESTONE_REDIS_URL", None)
+        env.update(server_env or {})
+        log = open(data / "server.log", "ab")  # noqa: SIM115
+        proc = _start_server(port, env, log)
+        try:
+            asyncio.run(DeviceClient(f"ws://127.0.0.1:{port}/ws/device", world["warm"],
+                                     samples.slice(0, min(len(samples), 1000)),
+                                     start={"floor_id": world["floor_id"]}, speed=float("inf"),
+                                     batch_samples=20).run())  # fmt: skip
+            warm = _stored_samples(db_url)
+            published: dict[str, list[float]] = {name: [] for name in world["names"]}
+            latencies: list[float] = []
+
+            def on_pose_of(name: str) -> Any:
+                def on_pose(m: dict[str, Any]) -> None:
+                    published[name].append(float(m["published_unix_s"]))
+                    if "received_unix_s" in m:
+                        latencies.append(1000.0 * (m["published_unix_s"] - m["received_unix_s"]))
+
+                return on_pose
+
+            clients = [
+                DeviceClient(f"ws://127.0.0.1:{port}/ws/device", tok, samples,
+                             start={"floor_id": world["floor_id"]}, speed=1.0, batch_samples=20,
+                             frame=frame, on_pose=on_pose_of(name), seed=i, give_up_after_s=60.0)
+                for i, (name, tok) in enumerate(zip(world["names"], world["tokens"], strict=True))
+            ]  # fmt: skip
+            results: list[Any] = []
+
+            def stream() -> None:
+                async def go() -> list[Any]:
+                    async def one(i: int, c: DeviceClient) -> Any:
+                        await asyncio.sleep(i / max(1, walkers))  # staggered over 1 s
+                        return await c.run()
+
+                    return await asyncio.gather(*(one(i, c) for i, c in enumerate(clients)),
+                                                return_exceptions=True)  # fmt: skip
+
+                results.extend(asyncio.run(go()))
+
+            with sync_playwright() as pw:
+                pages = []
+                for k, user in enumerate(world["carers"]):
+                    b = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+                    page = b.new_context(viewport={"width": 1600, "height": 900}).new_page()
+                    _login(page, base, user, world["names"][k])
+                    pages.append(page)
+                print(f"streaming: server pid {proc.pid}, {walkers} walkers, {browsers} browsers",
+                      file=sys.stderr, flush=True)  # fmt: skip
+                _share_priority(_chromium_cpu())
+                raw: list[tuple[float, str, float]] = []
+                stop_raw = threading.Event()
+                reader = threading.Thread(target=_raw_reader, daemon=True, args=(
+                    f"ws://127.0.0.1:{port}/dashboard", _token(base, world["carers"][0]),
+                    stop_raw, raw))  # fmt: skip
+                reader.start()
+                cpu0, mcpu0 = _cpu_s(proc.pid), _machine_busy_s()
+                t0 = time.monotonic()
+                streamer = threading.Thread(target=stream, daemon=True)
+                streamer.start()
+                reads: list[list[tuple[float, str, float | None]]] = [[] for _ in pages]
+                read_ms: list[float] = []
+                next_t = t0 + 1.0
+                while streamer.is_alive():
+                    time.sleep(max(0.0, next_t - time.monotonic()))
+                    next_t += 1.0
+                    if time.monotonic() - t0 < settle_s:
+                        continue
+                    for k, page in enumerate(pages):
+                        r0 = time.monotonic()
+                        now_s, text = page.evaluate("() => [Date.now() / 1000, "
+                                                    "document.body.innerText]")  # fmt: skip
+                        read_ms.append(1000.0 * (time.monotonic() - r0))
+                        seen = {m.group(1): m for m in UPDATED.finditer(text)}
+                        for name in world["names"][k::browsers]:
+                            m = seen.get(name)
+                            shown = None if m is None else _shown_unix_s(
+                                m.group(2), m.group(3), m.group(4), m.group(5), float(now_s))
+                            reads[k].append((float(now_s), name, shown))
+                wall = time.monotonic() - t0
+                stop_raw.set()
+                ticks = [r[0] for r in reads[0][:: max(1, len(world["names"][0::browsers]))]]
+                cpu = _cpu_s(proc.pid) - cpu0
+                mcpu = _machine_busy_s() - mcpu0
+                streamer.join(60)
+        finally:
+            proc.terminate()
+            proc.wait(30)
+        stored = _stored_samples(db_url) - warm
+    per_browser = []
+    for k, rs in enumerate(reads):
+        per_browser.append({"caregiver": world["carers"][k], "follows": world["names"][k],
+                            **_lag_stats(rs, published)})  # fmt: skip
+    # The protocol-level reader, sampled at the first browser's read times: the last window
+    # that had arrived by then, per walker of caregiver 0.
+    raw_reads = []
+    for t in ticks:
+        for name in world["names"][0::browsers]:
+            arrived = [v for g, n, v in raw if n == name and g <= t]
+            raw_reads.append((t, name, arrived[-1] if arrived else None))
+    relay = {"caregiver": world["carers"][0] + " (no browser)", "follows": "-",
+             **_lag_stats(raw_reads, published)}  # fmt: skip
+    lat = np.asarray(latencies) if latencies else np.asarray([np.nan])
+    return {
+        "walkers": walkers, "browsers": browsers, "seconds": seconds, "wall_s": round(wall, 1),
+        "server_env": server_env or {},
+        "p50_latency_ms": round(float(np.percentile(lat, 50)), 2),
+        "p99_latency_ms": round(float(np.percentile(lat, 99)), 2),
+        "lost_samples": walkers * len(samples) - stored,
+        "failed_devices": sum(1 for r in results if isinstance(r, BaseException)),
+        "server_cpu_percent": round(100.0 * cpu / wall, 1),
+        "machine_busy_percent": round(100.0 * mcpu / wall, 1),
+        "page_read_ms_p50": round(float(np.median(read_ms)), 1) if read_ms else None,
+        "per_browser": per_browser,
+        "relay": relay,
+    }  # fmt: skip
+
+
+def _lag_stats(reads: list[tuple[float, str, float | None]],
+               published: dict[str, list[float]]) -> dict[str, Any]:  # fmt: skip
+    """lag = the newest pose published by the read's time − the pose shown (matched to the
+    walker's published poses within its 0.1 s stamp); a read without a pose is missing."""
+    lags, missing = [], 0
+    for now_s, name, shown in reads:
+        pub = published[name]
+        newest_i = bisect.bisect_right(pub, now_s) - 1
+        if shown is None or newest_i < 0:
+            missing += 1
+            continue
+        j = bisect.bisect_left(pub, shown - 0.05)
+        lags.append(max(0.0, pub[newest_i] - pub[min(j, newest_i)]))
+    a = np.asarray(lags) if lags else np.asarray([np.nan])
+    return {"reads": len(reads), "missing": missing,
+            "p50_lag_s": round(float(np.percentile(a, 50)), 3),
+            "p95_lag_s": round(float(np.percentile(a, 95)), 3),
+            "max_lag_s": round(float(np.max(a)), 3)}  # fmt: skip
+
+
+def _ingest_ok(r: dict[str, Any]) -> bool:
+    return bool(r["p99_latency_ms"] < BAR_P99_MS and r["lost_samples"] == 0
+                and not r["failed_devices"])  # fmt: skip
+
+
+def _browser_ok(b: dict[str, Any]) -> bool:
+    return bool(b["max_lag_s"] <= BAR_LAG_S and b["missing"] == 0)
+
+
+def report_lines(r: dict[str, Any]) -> list[str]:
+    lines = [
+        f"{r['walkers']} walkers streaming, {r['browsers']} caregiver browsers, "
+        f"{r['seconds']:g} s of walking ({r['wall_s']} s wall)",
+        f"ingest: p50 {r['p50_latency_ms']} ms, p99 {r['p99_latency_ms']} ms, lost "
+        f"{r['lost_samples']}, failed devices {r['failed_devices']} "
+        f"({'holds' if _ingest_ok(r) else 'FAILS'} p99 < {BAR_P99_MS:g} ms, 0 lost)",
+        f"CPU: server {r['server_cpu_percent']} % (100 % = one core); the whole machine busy "
+        f"{r.get('machine_busy_percent', '?')} % of {os.cpu_count()} cores' worth "
+        f"(100 % each); reading a page's text took {r['page_read_ms_p50']} ms (median)",
+        " browser    follows      reads  missing  p50 lag s  p95 lag s  max lag s  "
+        f"bar (<= {BAR_LAG_S:g} s)",
+    ]
+    for b in [*r["per_browser"], r["relay"]]:
+        lines.append(f" {b['caregiver']:<10} {b['follows']:<11} {b['reads']:>6} {b['missing']:>8} "
+                     f"{b['p50_lag_s']:>10.2f} {b['p95_lag_s']:>10.2f} {b['max_lag_s']:>10.2f}  "
+                     f"{'holds' if _browser_ok(b) else 'FAILS'}")  # fmt: skip
+    return lines
+
+
+def write_docs(path: Path, runs: list[dict[str, Any]], cmd: str) -> None:
+    body: list[str] = []
+    for r in runs:
+        body += [*(["", f"server settings: {r['server_env']}"] if r["server_env"] else []),
+                 *report_lines(r)]  # fmt: skip
+    lines = [
+        "## Dashboard: walkers streaming with caregiver browsers open",
+        "",
+        f"Written by `.venv/bin/python bench/dashboard.py {cmd}`.",
+        "",
+        "```",
+        *body,
+        f"machine: {platform.machine()}, {os.cpu_count()} CPUs; Python {platform.python_version()}",
+        "```",
+        "",
+        "One server process (uvicorn, SQLite WAL, the in-process live bus, the viser dashboard "
+        "behind its relay); the devices stream a simulated R1 walk in real time from a thread of "
+        "the benchmark's process (200 Hz, 20-sample batches, each its own session); each browser "
+        "is a separate headless Debian chromium (SwiftShader: WebGL on the CPU) logged in as its "
+        "own caregiver, linked to walkers/browsers walkers and following the first. Lag is "
+        "read from the page's own text once a second: the walker line's `updated HH:MM:SS.s` "
+        "(when the server published the pose the page shows) against the newest pose the server "
+        "had published for that walker by then; missing = a line without a pose after the first "
+        "seconds. Everything runs on the same machine, shared with other work: the browsers' "
+        "CPU competes with the server's.",
+    ]
+    write_section(path, "bench/dashboard.py", lines, title="# Benchmarks")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--walkers", type=int, default=20)
+    ap.add_argument("--browsers", type=int, default=5)
+    ap.add_argument("--seconds", type=float, default=40.0, help="device seconds streamed")
+    ap.add_argument("--settle", type=float, default=8.0,
+                    help="seconds after the streams start before the pages are read")
+    ap.add_argument("--frame-hz", default="",
+                    help="the dashboard's frame rates to compare, comma-separated (runs one "
+                         "after the other; default: the server's own)")
+    ap.add_argument("--trail-step-m", default="",
+                    help="the dashboard's trail spacing per run, comma-separated, paired with "
+                         "--frame-hz (default: the server's own)")
+    ap.add_argument("--json", action="store_true")
+    ap.add_argument("--write-docs", type=Path, default=None)
+    args = ap.parse_args(argv)
+    if args.browsers < 1 or args.walkers < args.browsers:
+        raise SystemExit("--browsers must be at least 1 and at most --walkers")
+    hz = [x for x in args.frame_hz.split(",") if x]
+    step = [x for x in args.trail_step_m.split(",") if x]
+    n = max(len(hz), len(step), 1)
+    if (hz and len(hz) != n) or (step and len(step) != n):
+        raise SystemExit("--frame-hz and --trail-step-m need as many values as each other")
+    runs = []
+    for i in range(n):
+        env = {}
+        if hz:
+            env["LODESTONE_DASHBOARD_FRAME_HZ"] = str(float(hz[i]))
+        if step:
+            env["LODESTONE_DASHBOARD_TRAIL_STEP_M"] = str(float(step[i]))
+        r = run_bench(args.walkers, args.browsers, args.seconds, args.settle, server_env=env)
+        runs.append(r)
+        if args.json:
+            print(json.dumps(r), flush=True)
+        else:
+            print("\n".join(report_lines(r)), flush=True)
+    if args.write_docs is not None:
+        cmd = " ".join(a for a in (argv if argv is not None else sys.argv[1:]))
+        write_docs(args.write_docs, runs, cmd)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
