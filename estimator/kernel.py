@@ -275,6 +275,37 @@ def _rotate_by_small(q: FloatArray, px: float, py: float) -> None:
 
 
 @jit
+def _integrate_swing(
+    sw_q: FloatArray,
+    sw_acc: FloatArray,
+    sw_dt: FloatArray,
+    sw_v: FloatArray,
+    n: int,
+    vx: float,
+    vy: float,
+    vz: float,
+    lx: float,
+    ly: float,
+    lz: float,
+    g: float,
+) -> tuple[float, float, float]:
+    """Velocity of swing rows 0..n−1 by the trapezoid of Eq. 13a, from the velocity (vx, vy, vz)
+    and floor-frame acceleration (lx, ly, lz) before row 0, on the rows' present attitudes;
+    fills ``sw_v`` and returns the last velocity."""
+    for r in range(n):
+        ax, ay, az = rotate3(sw_q[r], sw_acc[r, 0], sw_acc[r, 1], sw_acc[r, 2])
+        az -= g
+        vx += 0.5 * (lx + ax) * sw_dt[r]
+        vy += 0.5 * (ly + ay) * sw_dt[r]
+        vz += 0.5 * (lz + az) * sw_dt[r]
+        lx, ly, lz = ax, ay, az
+        sw_v[r, 0] = vx
+        sw_v[r, 1] = vy
+        sw_v[r, 2] = vz
+    return vx, vy, vz
+
+
+@jit
 def _open_swing_with_pending(
     pd_t: FloatArray,
     pd_dt: FloatArray,
@@ -300,12 +331,6 @@ def _open_swing_with_pending(
     """Move the held rest rows, oldest first, to the head of the swing buffer and integrate their
     velocity (Eq. 13a, trapezoid) from rest; ``v_hat`` ends at their last velocity."""
     cap = pd_t.shape[0]
-    vx = 0.0
-    vy = 0.0
-    vz = 0.0
-    lx = 0.0
-    ly = 0.0
-    lz = 0.0
     for r in range(n_pd):
         k = (head + r) % cap
         sw_t[r] = pd_t[k]
@@ -316,15 +341,7 @@ def _open_swing_with_pending(
         sw_head[r] = pd_head[k]
         sw_mag[r] = pd_mag[k]
         sw_stat[r] = pd_stat[k]
-        ax, ay, az = rotate3(pd_q[k], pd_acc[k, 0], pd_acc[k, 1], pd_acc[k, 2])
-        az -= g
-        vx += 0.5 * (lx + ax) * pd_dt[k]
-        vy += 0.5 * (ly + ay) * pd_dt[k]
-        vz += 0.5 * (lz + az) * pd_dt[k]
-        lx, ly, lz = ax, ay, az
-        sw_v[r, 0] = vx
-        sw_v[r, 1] = vy
-        sw_v[r, 2] = vz
+    vx, vy, vz = _integrate_swing(sw_q, sw_acc, sw_dt, sw_v, n_pd, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, g)
     v_hat[0] = vx
     v_hat[1] = vy
     v_hat[2] = vz
@@ -389,23 +406,15 @@ def _remove_tilt_drift(
         total += sw_rate[r] * sw_dt[r]
     if total <= 0.0:
         return
-    vx, vy, vz = v_seg[0], v_seg[1], v_seg[2]
-    lx, ly, lz = a_k1[0], a_k1[1], a_k1[2]
     done = 0.0
     for r in range(j + 1):
         done += sw_rate[r] * sw_dt[r]
         f = done / total
-        qr = sw_q[r]
-        _rotate_by_small(qr, phi[0] * f, phi[1] * f)
-        ax, ay, az = rotate3(qr, sw_acc[r, 0], sw_acc[r, 1], sw_acc[r, 2])
-        az -= g
-        vx += 0.5 * (lx + ax) * sw_dt[r]  # Eq. 13a again, on the corrected attitude
-        vy += 0.5 * (ly + ay) * sw_dt[r]
-        vz += 0.5 * (lz + az) * sw_dt[r]
-        lx, ly, lz = ax, ay, az
-        sw_v[r, 0] = vx
-        sw_v[r, 1] = vy
-        sw_v[r, 2] = vz
+        _rotate_by_small(sw_q[r], phi[0] * f, phi[1] * f)
+    # Eq. 13a again, on the corrected attitude
+    vx, vy, vz = _integrate_swing(
+        sw_q, sw_acc, sw_dt, sw_v, j + 1, v_seg[0], v_seg[1], v_seg[2], a_k1[0], a_k1[1], a_k1[2], g
+    )
     if profile:
         # The horizontal velocity drift left at the rest is put down to a tilt error ψ(t) =
         # b h(t) in mid-swing, which the accelerometer cannot see at either rest: h = 4 f (1 − f)
@@ -423,24 +432,16 @@ def _remove_tilt_drift(
             by = vx / (g * hsum)
             bx = -vy / (g * hsum)
             if math.hypot(bx, by) < max_angle_rad:
-                vx, vy, vz = v_seg[0], v_seg[1], v_seg[2]
-                lx, ly, lz = a_k1[0], a_k1[1], a_k1[2]
                 done = 0.0
                 for r in range(j + 1):
                     done += sw_rate[r] * sw_dt[r]
                     f = done / total
                     h = 4.0 * f * (1.0 - f)
-                    qr = sw_q[r]
-                    _rotate_by_small(qr, -bx * h, -by * h)
-                    ax, ay, az = rotate3(qr, sw_acc[r, 0], sw_acc[r, 1], sw_acc[r, 2])
-                    az -= g
-                    vx += 0.5 * (lx + ax) * sw_dt[r]
-                    vy += 0.5 * (ly + ay) * sw_dt[r]
-                    vz += 0.5 * (lz + az) * sw_dt[r]
-                    lx, ly, lz = ax, ay, az
-                    sw_v[r, 0] = vx
-                    sw_v[r, 1] = vy
-                    sw_v[r, 2] = vz
+                    _rotate_by_small(sw_q[r], -bx * h, -by * h)
+                _integrate_swing(
+                    sw_q, sw_acc, sw_dt, sw_v, j + 1,
+                    v_seg[0], v_seg[1], v_seg[2], a_k1[0], a_k1[1], a_k1[2], g,
+                )  # fmt: skip
     c = qfrom_rotvec(phi)
     for r in range(j + 1, n_sw):
         sw_q[r] = qmul(c, sw_q[r])
@@ -503,10 +504,6 @@ def _reopen_swing(
     a_k1[0] = ax
     a_k1[1] = ay
     a_k1[2] = az
-    lx, ly, lz = ax, ay, az
-    vx = 0.0
-    vy = 0.0
-    vz = 0.0
     m = n_sw - j - 1
     for r in range(m):
         k = j + 1 + r
@@ -518,15 +515,7 @@ def _reopen_swing(
         sw_head[r] = sw_head[k]
         sw_mag[r] = sw_mag[k]
         sw_stat[r] = sw_stat[k]
-        ax, ay, az = rotate3(sw_q[r], sw_acc[r, 0], sw_acc[r, 1], sw_acc[r, 2])
-        az -= g
-        vx += 0.5 * (lx + ax) * sw_dt[r]
-        vy += 0.5 * (ly + ay) * sw_dt[r]
-        vz += 0.5 * (lz + az) * sw_dt[r]
-        lx, ly, lz = ax, ay, az
-        sw_v[r, 0] = vx
-        sw_v[r, 1] = vy
-        sw_v[r, 2] = vz
+    vx, vy, vz = _integrate_swing(sw_q, sw_acc, sw_dt, sw_v, m, 0.0, 0.0, 0.0, ax, ay, az, g)
     v_hat[0] = vx
     v_hat[1] = vy
     v_hat[2] = vz
