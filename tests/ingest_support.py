@@ -4,6 +4,7 @@ port, a small world in its database (a building, a floor, devices), and a short 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import os
 import signal
 import socket
@@ -76,19 +77,52 @@ class Server:
                 time.sleep(0.1)
         raise RuntimeError("server did not start")
 
+    def _children(self) -> list[int]:
+        """The server's helper processes (estimators, row writer, refiner), by pid."""
+        assert self.proc is not None
+        out = subprocess.run(["pgrep", "-P", str(self.proc.pid)], capture_output=True, text=True)
+        return [int(k) for k in out.stdout.split()]
+
+    @staticmethod
+    def _wait_gone(pids: list[int], timeout_s: float = 15.0, kill: bool = True) -> None:
+        """Wait for helper processes to exit after their server did (they notice its death on
+        their own): a test that drops the database schema while one still holds a lock on it
+        deadlocks. With ``kill``, any left after ``timeout_s`` are killed."""
+        end = time.monotonic() + timeout_s
+        alive = pids
+        while alive and time.monotonic() < end:
+            time.sleep(0.1)
+            alive = [k for k in alive if _running(k)]
+        for k in alive if kill else []:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(k, signal.SIGKILL)
+
     def kill9(self) -> None:
         assert self.proc is not None
+        kids = self._children()
         self.proc.send_signal(signal.SIGKILL)
         self.proc.wait(10)
+        # Not killed here: the fault tests check that the helpers exit by themselves.
+        self._wait_gone(kids, kill=False)
 
     def stop(self) -> None:
         if self.proc is not None and self.proc.poll() is None:
+            kids = self._children()
             self.proc.send_signal(signal.SIGTERM)
             try:
                 self.proc.wait(15)
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait(5)
+            self._wait_gone(kids)
+
+
+def _running(pid: int) -> bool:
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return False
+    return "zombie" not in status.lower()
 
 
 @dataclass
