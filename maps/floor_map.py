@@ -30,7 +30,9 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Mapping, Sequence
+import threading
+from collections import OrderedDict
+from collections.abc import Callable, Hashable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -379,16 +381,87 @@ def planned_route_chain(db: Any, session: Any) -> Chain:
     return out
 
 
+class FloorMapCache:
+    """Floor maps already made, for the next session on the same floor: making one (the edge
+    maps read and unpacked, chained, the junction segments cut) costs 20-140 ms of CPU on the
+    demo floor, and a server opens a session per walker. Keyed by everything the map is made
+    of (:func:`floor_map_key`: each edge's id, map version, the content hash of that version,
+    its end nodes; the first chain; the junction arm), so a surveyor's new map version, an
+    edge re-attached or a route that changes the first chain is a new key and the map is made
+    again: a cached map is exactly the map :func:`floor_map` / :func:`rebuild_floor_map` would
+    make now. Holds ``size`` maps, the least recently used dropped; thread-safe, and each key
+    is made once while other threads asking for it wait (a hundred sessions opening at once
+    make it once). The maps' arrays are made read-only: sessions share them."""
+
+    def __init__(self, size: int = 8) -> None:
+        self.size = size
+        self._maps: OrderedDict[Hashable, FloorMap] = OrderedDict()
+        self._lock = threading.Lock()
+        self._making: dict[Hashable, threading.Lock] = {}
+        self.made = 0  # maps made (cache misses), for tests and diagnostics
+
+    def get(self, key: Hashable, make: Callable[[], FloorMap]) -> FloorMap:
+        with self._lock:
+            got = self._maps.get(key)
+            if got is not None:
+                self._maps.move_to_end(key)
+                return got
+            making = self._making.setdefault(key, threading.Lock())
+        with making:
+            with self._lock:
+                got = self._maps.get(key)
+                if got is not None:
+                    self._maps.move_to_end(key)
+                    return got
+            fm = make()
+            _read_only(fm.map)
+            with self._lock:
+                self._maps[key] = fm
+                self.made += 1
+                while len(self._maps) > self.size:
+                    self._maps.popitem(last=False)
+                self._making.pop(key, None)
+            return fm
+
+
+def _read_only(m: MagneticMap) -> None:
+    for name in ("s_m", "position_m", "b_ut", "g5_ut_per_m", "orientation", "quality", "segment"):
+        a = getattr(m, name)
+        if isinstance(a, np.ndarray):
+            a.flags.writeable = False
+
+
+EdgeStamps = tuple[tuple[int, int, str, int, int], ...]
+
+
+def floor_map_key(db: Any, building_id: int, floor_id: int,
+                  versions: Mapping[int, int] | None = None) -> EdgeStamps:  # fmt: skip
+    """What :func:`floor_edge_maps` would read, without reading the arrays: per edge with both
+    ends on the floor and a map (the current one, or the given ``versions``), (edge id, version,
+    the version's arrays_sha256, start node id, end node id), by edge id."""
+    from maps import repository as repo
+
+    nodes = {n.id: n.floor_id for n in repo.list_nodes(db, building_id=building_id)}
+    edges = [e for e in repo.list_edges(db, building_id, floor_id)
+             if nodes.get(e.start_node_id) == floor_id and nodes.get(e.end_node_id) == floor_id
+             and (versions is None or e.id in versions)]  # fmt: skip
+    stamps = repo.map_version_stamps(db, [e.id for e in edges], versions)
+    return tuple((e.id, *stamps[e.id], e.start_node_id, e.end_node_id) for e in edges
+                 if e.id in stamps)  # fmt: skip
+
+
 def load_fusion_context(
-    db: Any, session: Any, first: Sequence[tuple[int, bool]] | None = None
-) -> FusionContext | None:
+    db: Any, session: Any, first: Sequence[tuple[int, bool]] | None = None,
+    cache: FloorMapCache | None = None,
+) -> FusionContext | None:  # fmt: skip
     """A session's fusion context, or None when it is a survey, has no floor, the floor no
     map, or the device said it streams no MTS (``rates_hz`` without ``mts``): the session then
     runs the IMU estimator alone. A session whose meta already records its map
     (``FUSION_META_KEY``: a restart, a resume) gets that exact map back; otherwise the floor's
     current edge maps are chained (``first``, by default the session's planned route
     (:func:`planned_route_chain`), as the first chain) and the caller records
-    ``floor_map.record()`` in the session's meta."""
+    ``floor_map.record()`` in the session's meta. With a ``cache``, the floor map is taken from
+    it when it holds the same map (:class:`FloorMapCache`)."""
     if session.floor_id is None or session.kind == "survey":
         return None
     rates = (session.meta or {}).get("rates_hz")
@@ -400,14 +473,49 @@ def load_fusion_context(
     if building_id is None:
         building_id = repo.get_floor(db, session.floor_id).building_id
     rec = (session.meta or {}).get(FUSION_META_KEY)
+    fid = session.floor_id
     if rec:
-        fm = rebuild_floor_map(db, building_id, session.floor_id, rec)
+        if cache is None:
+            fm = rebuild_floor_map(db, building_id, fid, rec)
+        else:
+            versions = {int(e): int(v) for c in rec["chains"] for e, v, _ in c}
+            chains = tuple(tuple((int(e), int(v), bool(r)) for e, v, r in c)
+                           for c in rec["chains"])  # fmt: skip
+            stamps = floor_map_key(db, building_id, fid, versions)
+            key: Hashable = ("record", building_id, fid, stamps, chains,
+                             float(rec.get("junction_m", 0.0)))  # fmt: skip
+            fm = cache.get(key, lambda: rebuild_floor_map(db, building_id, fid, rec))
     else:
-        maps_ = floor_edge_maps(db, building_id, session.floor_id)
-        if not maps_:
-            return None
-        fm = floor_map(maps_, planned_route_chain(db, session) if first is None else first)
+        chain = planned_route_chain(db, session) if first is None else list(first)
+        if cache is None:
+            maps_ = floor_edge_maps(db, building_id, fid)
+            if not maps_:
+                return None
+            fm = floor_map(maps_, chain)
+        else:
+            edges = floor_map_key(db, building_id, fid)
+            if not edges:
+                return None
+            versions = {e[0]: e[1] for e in edges}
+
+            def make() -> FloorMap:
+                # The versions the key names (a version stored since is another key).
+                maps_ = floor_edge_maps(db, building_id, fid, versions)
+                if not maps_:
+                    raise _NoMapError
+                return floor_map(maps_, chain)
+
+            key = ("current", building_id, fid, edges,
+                   tuple((int(e), bool(r)) for e, r in chain), JUNCTION_M)  # fmt: skip
+            try:
+                fm = cache.get(key, make)
+            except _NoMapError:
+                return None  # every map on the floor unusable (floor_edge_maps logged why)
     w = (session.meta or {}).get("mts_baseline_m")
     return FusionContext(fm, device_mts_calibration(db, session.device_id),
                          session_initial_pose(session.meta),
                          float(w) if isinstance(w, int | float) and w > 0 else None)  # fmt: skip
+
+
+class _NoMapError(Exception):
+    """No usable edge map on the floor (load_fusion_context's cached path)."""

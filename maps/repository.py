@@ -900,6 +900,33 @@ def list_map_versions(db: Session, edge_id: int) -> list[MagneticMapVersion]:
     )
 
 
+def map_version_stamps(
+    db: Session, edge_ids: Iterable[int], versions: Mapping[int, int] | None = None
+) -> dict[int, tuple[int, str]]:
+    """Edge id → (version, arrays_sha256) of the current map of each of ``edge_ids`` that has
+    one (or of the given ``versions``, edge id → version), without loading the arrays: what
+    names a map's content (versions are never changed), for maps.floor_map.FloorMapCache."""
+    ids = sorted(set(edge_ids) if versions is None else set(edge_ids) & set(versions))
+    if not ids:
+        return {}
+    v = MagneticMapVersion
+    if versions is None:
+        newest = (
+            select(v.edge_id, func.max(v.version).label("version"))
+            .where(v.edge_id.in_(ids))
+            .group_by(v.edge_id)
+            .subquery()
+        )
+        q = select(v.edge_id, v.version, v.arrays_sha256).join(
+            newest, (v.edge_id == newest.c.edge_id) & (v.version == newest.c.version)
+        )
+    else:
+        q = select(v.edge_id, v.version, v.arrays_sha256).where(
+            tuple_(v.edge_id, v.version).in_([(e, versions[e]) for e in ids])
+        )
+    return {int(e): (int(n), str(h)) for e, n, h in db.execute(q)}
+
+
 def get_map_version_meta(db: Session, edge_id: int, version: int) -> MagneticMapVersion | None:
     return db.scalar(
         select(MagneticMapVersion)

@@ -55,7 +55,7 @@ from app.ops import metrics
 from estimator import PoseBatch, Samples
 from maps import repository as repo
 from maps.arrays import pack_arrays, unpack_arrays
-from maps.floor_map import FUSION_META_KEY, FusionContext, load_fusion_context
+from maps.floor_map import FUSION_META_KEY, FloorMapCache, FusionContext, load_fusion_context
 from maps.models import utcnow
 
 log = logging.getLogger("lodestone.ingest")
@@ -458,6 +458,9 @@ class Hub:
         self._tasks: set[asyncio.Task[Any]] = set()
         self.uploads: dict[int, dict[str, Any]] = {}
         self.guides: dict[int, SessionGuide] = {}  # session id → its guidance (app.ingest.guide)
+        # The floor maps the fused sessions' contexts are made of: one per floor (and edge map
+        # versions), not one per session opened (maps.floor_map.FloorMapCache).
+        self.floor_maps = FloorMapCache()
         self._refiner: concurrent.futures.ProcessPoolExecutor | None = None
         self._checkpointer: Checkpointer | None = None  # SQLite files: WAL checkpoints
 
@@ -589,7 +592,8 @@ class Hub:
         the session runs the IMU estimator."""
         try:
             ctx = await self.read(
-                lambda db: load_fusion_context(db, repo.get_session(db, session_id)))  # fmt: skip
+                lambda db: load_fusion_context(db, repo.get_session(db, session_id),
+                                               cache=self.floor_maps))  # fmt: skip
         except Exception:
             log.exception("session %s: no fusion (its map could not be loaded)", session_id)
             return None
