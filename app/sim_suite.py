@@ -158,10 +158,14 @@ def evaluate_walk(
 
 def ablation_variants(base: FusionSettings) -> list[tuple[str, FusionSettings | None]]:
     """Table 5's rows (IMU only; IMU + MTS Kalman as the thesis), then one improvement each."""
-    thesis = replace(base, mts_attitude="foot", map_heading=False, confidence_std=False,
+    # The thesis's row and the improvements before the rotation-free features: heading-free
+    # features, one distance scale, the matcher's own sigma, every match fused at once.
+    before = replace(base, map_std_m=0.0, cost_std_m=0.0, relock_matches=1,
+                     relock_confirm_m=0.0, matcher=replace(base.matcher, features="heading_free",
+                                                           scales=(1.0,)))  # fmt: skip
+    thesis = replace(before, mts_attitude="foot", map_heading=False, confidence_std=False,
                      innovation_gate_sigma=math.inf, prior_match=False, track_scale=False,
-                     foot_lateral_m=0.0,
-                     matcher=replace(base.matcher, features="heading_free"))  # fmt: skip
+                     foot_lateral_m=0.0)  # fmt: skip
     walking = replace(thesis, mts_attitude="walking")
     conf = replace(walking, confidence_std=True)
     gate = replace(conf, innovation_gate_sigma=base.innovation_gate_sigma)
@@ -169,10 +173,11 @@ def ablation_variants(base: FusionSettings) -> list[tuple[str, FusionSettings | 
     prior = replace(heading, prior_match=base.prior_match)
     scale = replace(prior, track_scale=base.track_scale)
     lateral = replace(scale, foot_lateral_m=base.foot_lateral_m)
-    feats = replace(lateral, matcher=base.matcher)
-    rotation = replace(base, matcher=replace(base.matcher, features="rotation_free"))
+    rotation = replace(lateral, matcher=replace(lateral.matcher, features="rotation_free"))
     rot_scales = replace(rotation, matcher=replace(rotation.matcher, scales=SCALES))
     honest = replace(rot_scales, map_std_m=HONEST_MAP_STD_M, cost_std_m=HONEST_COST_STD_M)
+    relock = replace(honest, relock_matches=2)
+    confirm = replace(relock, relock_confirm_m=base.relock_confirm_m)
     return [
         ("IMU only", None),
         ("IMU + MTS Kalman (thesis: foot attitude)", thesis),
@@ -181,14 +186,14 @@ def ablation_variants(base: FusionSettings) -> list[tuple[str, FusionSettings | 
         ("+ innovation gate", gate),
         ("+ likelihood within the filter's prior", prior),
         ("+ IMU distance scale from the matches", scale),
-        (f"+ the foot {base.foot_lateral_m:.2f} m right of the body", lateral),
-        (f"+ {base.matcher.features} features (defaults)", feats),
-        ("+ snap to the mapped route", replace(feats, snap_to_map_m=0.5)),
-        ("defaults, rotation-free features instead", rotation),
-        ("  … and distance scales 0.88-1.12 tried", rot_scales),
-        ("  … and cross-track 1-sigma 0.15 m", replace(rot_scales, cross_track_std_m=0.15)),
-        ("  … and match std + map 0.18 m, 2 m/cost", honest),
-        ("  … and re-lock on 2 agreeing matches", replace(honest, relock_matches=2)),
+        (f"+ the foot {base.foot_lateral_m:.2f} m right of the body (defaults before)", lateral),
+        ("+ rotation-free features (|B|)", rotation),
+        ("+ distance scales 0.88-1.12 tried", rot_scales),
+        ("+ match std + map 0.18 m, 2 m/cost", honest),
+        ("+ re-lock on 2 agreeing matches", relock),
+        (f"+ re-lock confirmed {base.relock_confirm_m:g} m on (defaults)", confirm),
+        ("+ snap to the mapped route", replace(confirm, snap_to_map_m=0.5)),
+        ("defaults, cross-track 1-sigma 0.15 m", replace(base, cross_track_std_m=0.15)),
     ]  # fmt: skip
 
 

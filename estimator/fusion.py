@@ -40,14 +40,16 @@ box. For every MTS sample it
 Frames: the map's frame is the floor frame. The inner estimator's frame (origin at the start,
 yaw 0 along the levelled sensor x at warm-up) is placed in it by ``initial_pose`` (x, y,
 heading: floor position of the start and the floor yaw of the estimator frame's x axis). Without
-it (unknown start) the matcher searches globally on heading-free features and the first
-accepted matches fix the placement (a rotation and translation fitted between the IMU track
-and the matched places); until then every pose is ``uncertain`` and its position NaN.
+it (unknown start) the matcher searches globally on features free of the heading (oriented
+features are replaced by heading-free ones) and the first accepted matches fix the placement
+(a rotation and translation fitted between the IMU track and the matched places); until then
+every pose is ``uncertain`` and its position NaN.
 
 Output (:class:`FusedPoseBatch`), one row per IMU sample, as the inner estimator's: the fused
 position (floor frame), a 1-sigma uncertainty from the filter (grows without matches, shrinks
-with them) and ``uncertain`` when it exceeds ``uncertain_std_m`` (guidance says "position
-uncertain, please stop"). Diagnostics as data: every match attempt (:attr:`matches`) and the
+with them) and ``uncertain`` when it exceeds ``uncertain_std_m`` or a re-lock awaits its
+confirmation a window later (``relock_confirm_m``; guidance says "position uncertain, please
+stop"). Diagnostics as data: every match attempt (:attr:`matches`) and the
 counters of :meth:`diagnostics`.
 """
 
@@ -93,34 +95,36 @@ class FusionSettings:
     estimator: EstimatorSettings = field(default_factory=EstimatorSettings)
     matcher: MatcherSettings = field(
         default_factory=lambda: MatcherSettings(
-            features="heading_free",
+            features="rotation_free",
             window_m=8.0,
             min_window_m=8.0,
             band_m=0.0,
             min_confidence=0.5,
             max_mean_cost=0.3,
+            scales=(0.88, 0.91, 0.94, 0.97, 1.0, 1.03, 1.06, 1.09, 1.12),
         )  # fmt: skip
     )
     """An 8 m window matched rigidly (band 0) after resampling by the foot IMU's distance: a
     4 m window or free warping put over half the global matches metres off (a few µT of
-    field variation over 4 m fits many places). Heading-free features (|B_h|, B_z, G
-    invariants): the foot IMU's yaw drifts by degrees over a walk, and B_h turned by that no
-    longer matches its map (measured on the tuning seeds 7000+, not the suite's).
-    ``rotation_free`` (|B| alone without a tensor) is better on the sim suite (the hand's
-    unmeasured tilt moves B_z and |B_h|, not |B|: on R3, where |B_h| spans only ~2 µT, the cane
-    walker's 4° wobble keeps every heading-free window's cost above ``max_mean_cost`` and the
-    walk is never matched; |B| matches it) but in tests/test_fusion_robustness.py's
-    moved-anomalies case it re-locks 1.3 m off with a 0.24 m sigma after the moved sources
-    (0.38 m mean where certain, bar 0.3) where |B_h|, B_z says "uncertain", so it is not the
-    default (docs/accuracy.md has both). With the scale search, ``map_std_m`` 0.18,
-    ``cost_std_m`` 2 and ``relock_matches`` 2 it is 0.33 m where certain there (a run of
-    mutually consistent matches 1.2-1.6 m off after the second moved source) and passes the
-    other three cases accurately (0.19-0.30 m), while |B_h|, B_z passes all four by flagging
-    98-100 % of the footfalls uncertain: on R3's stretch it hardly matches. Stricter than
-    the matcher's own defaults
-    for the global search (no prior): on the prototype's MTS a look-alike place fused with
-    confidence puts the walker metres off, and a blind walker is better told "uncertain"
-    than guided from a wrong place."""
+    field variation over 4 m fits many places). Rotation-free features (|B|, with a tensor
+    also G's invariants): the foot IMU's yaw drifts by degrees over a walk, and B_h turned by
+    that no longer matches its map (``oriented``); the hand's unmeasured tilt moves B_z and
+    |B_h| but not |B| (``heading_free``, the default before: on R3, where |B_h| spans only
+    ~2 µT, the cane walker's 4° wobble kept every heading-free window's cost above
+    ``max_mean_cost`` and the walk was never matched, 7.8 m mean error; on the tuning seeds
+    7000+ R1/R2/R3 0.210/0.363/3.943 m with heading-free, 0.175/0.217/0.208 m with this
+    configuration). Distance scales 0.88-1.12 tried per window (the foot IMU's distance is
+    0.98-1.12 of the true one on the simulated walks). |B| alone re-locks a look-alike
+    stretch in tests/test_fusion_robustness.py's moved-anomalies case (a run of mutually
+    consistent matches 1.2-1.6 m off after the second moved source, the moved cabinet's
+    field being the map's pattern shifted): the honest match sigma (``map_std_m``,
+    ``cost_std_m``), the two-match re-lock (``relock_matches``) and the re-lock confirmed only
+    a window later (``relock_confirm_m``) together keep that case's footfalls where it is
+    certain at 0.16 m mean (0.31 m without the confirmation; heading-free passed it by
+    flagging 98 % of the footfalls uncertain, fusing nothing). Stricter than the matcher's
+    own defaults for the global search (no prior): on the prototype's MTS a look-alike place
+    fused with confidence puts the walker metres off, and a blind walker is better told
+    "uncertain" than guided from a wrong place."""
     position: PositionFilterSettings = field(
         default_factory=lambda: PositionFilterSettings(
             initial_position_std_m=0.1, position_noise_m2ps=0.05
@@ -191,7 +195,7 @@ class FusionSettings:
     is where the MTS was (``estimator.survey.SurveySettings.mts_ahead_m``), so the body is this
     far behind the matched place; the foot is then placed by the IMU's own foot-to-body offset
     at that instant."""
-    map_std_m: float = 0.0
+    map_std_m: float = 0.18
     """1-sigma of the map's own placement along the route, added to every match's (in
     quadrature, ``_match_std``), m; 0: off (the matcher's figure alone). Measured on the
     tuning seeds 7000+ (rotation-free features with the scale search, the suite's routes):
@@ -199,23 +203,34 @@ class FusionSettings:
     < 0.01), 0.27-0.41 m at costs 0.01-0.2, while the prior match's own sigma is 0.05 m
     (median): 4-6× overconfident. Most of it is the survey's placement (the same places are
     off by the same 0.2-0.6 m on every trial), which the DTW cannot see. 0.18 m and
-    ``cost_std_m`` 2 m fit those figures; they stay off by default because with the default
-    heading-free features the larger sigma leaves the filter above ``uncertain_std_m`` most of
-    the time (the tuning seeds' cane trials 34-38 % → 63-89 % of footfalls uncertain) for
-    0.002-0.01 m less mean error; with rotation-free features see docs/accuracy.md's rows."""
-    cost_std_m: float = 0.0
+    ``cost_std_m`` 2 m fit those figures. (With heading-free features the larger sigma left
+    the filter above ``uncertain_std_m`` most of the time: the tuning seeds' cane trials
+    34-38 % → 63-89 % of footfalls uncertain.)"""
+    cost_std_m: float = 2.0
     """… plus this many metres per unit of the match's mean cost (the misfit), m."""
-    relock_matches: int = 1
+    relock_matches: int = 2
     """While the filter is uncertain (std above ``uncertain_std_m``), fuse a match only once
-    this many consecutive accepted matches agree (``_relocked``); 1: fuse each at once (the
-    default: on the moved-anomalies robustness case the wrong re-lock of rotation-free
-    features is a run of matches 1.2-1.6 m off that agree with each other, so 2 does not stop
-    it; it holds back the disagreeing matches 1-4 m off after the case's first gap; on the sim suite
-    it changes rotation-free's 0.215/0.299/0.228 m to 0.217/0.297/0.245 m)."""
+    this many consecutive accepted matches agree (``_relocked``); 1: fuse each at once. On the
+    moved-anomalies robustness case 2 holds back the disagreeing matches 1-4 m off after the
+    case's first gap; the wrong re-lock after its second gap is a run of matches 1.2-1.6 m off
+    that agree with each other, which only ``relock_confirm_m`` flags."""
     relock_tolerance_m: float = 0.3
     """… their places apart by the distance walked between them within this (plus 5 %), m."""
     relock_span_m: float = 6.0
     """… all within this much walking, m."""
+    relock_confirm_m: float = 8.0
+    """After a re-lock (a match fused while the filter's std was above ``uncertain_std_m``),
+    the output stays flagged ``uncertain`` until a match made at least this much walking
+    later is fused too, m; 0: off. The matches in between share most of their window with
+    the re-locking one (an 8 m window every 0.5 m), so they are not independent
+    confirmations of it: a look-alike stretch (a moved cabinet's field, the map's pattern
+    shifted by a metre) fits all of them alike, and fusing them as independent shrinks the
+    filter's std below ``uncertain_std_m`` within a few. One ``window_m`` on, the window no
+    longer overlaps the re-locking one (8 m: ``matcher.window_m``). It changes only the flag,
+    never a position. On the tuning seeds 7000+ it raises the footfalls flagged uncertain
+    from 10-22 % to 17-58 % (the cane walkers most: they re-lock most often) and lowers the
+    worst error shown as certain on 5 of the 12 walks, raising it on none (1.13 → 0.27 m
+    on R1's cane walk)."""
     gate_relock_matches: int = 0
     """While the filter is uncertain (std above ``uncertain_std_m``): once this many consecutive
     accepted matches were gated out (``innovation_gate_sigma``) and agree with each other on
@@ -247,7 +262,8 @@ class FusedPoseBatch:
 
     ``position_m`` (N, 3) the fused foot position (NaN before an unknown start is resolved),
     ``position_std_m`` its 1-sigma horizontal uncertainty, ``uncertain`` whether that exceeds
-    the threshold (or the start is still unknown); ``imu_position_m`` the IMU-only track placed
+    the threshold (or the start is still unknown, or a re-lock is not yet confirmed,
+    ``FusionSettings.relock_confirm_m``); ``imu_position_m`` the IMU-only track placed
     in the floor frame; ``orientation`` the foot's sensor-to-floor quaternion; ``matched`` True
     at the rows where an accepted match was fused."""
 
@@ -350,6 +366,7 @@ class _Emitted(NamedTuple):
     matched: bool  # an accepted match was fused just before the first row
     yaw0: float
     xy0: FloatArray
+    unconfirmed: bool = False  # a re-lock not yet confirmed (``relock_confirm_m``): uncertain
 
 
 @dataclass
@@ -427,6 +444,7 @@ class FusedEstimator:
         self._matched_pending = False
         self._relock: deque[tuple[float, float, float]] = deque()  # (d, s_m, direction)
         self._gated: deque[tuple[float, float, float]] = deque()  # gated run: (d, x, y)
+        self._relock_at_m = math.nan  # matcher distance of an unconfirmed re-lock, m
         self._counts = {"mts_samples": 0, "matches": 0, "accepted": 0, "fused": 0,
                         "gated": 0, "heading_updates": 0, "track_heading_updates": 0}  # fmt: skip
 
@@ -477,6 +495,7 @@ class FusedEstimator:
             "run": None if self._run is None else [self._run[0], self._run_t_end],
             "arc": self._arc, "yaw_corr": self._yaw_corr, "f_t": self._f_t,
             "track_yaw": self._track_yaw, "matched_pending": self._matched_pending,
+            "relock_at_m": self._relock_at_m,
             "scale": self._scale, "dm": self._dm, "dm_d": self._dm_d,
             "counts": self._counts,
             "filter": None if self.filter is None else asdict(self.filter.settings),
@@ -628,6 +647,7 @@ class FusedEstimator:
         obj._dm = float(meta.get("dm", obj._arc))
         obj._dm_d = float(meta.get("dm_d", math.nan))
         obj._matched_pending = bool(meta["matched_pending"])
+        obj._relock_at_m = float(meta.get("relock_at_m", math.nan))
         obj._counts = {k: int(v) for k, v in meta["counts"].items()}
         obj.matches = [_match_from_row(r, txt) for r, txt in zip(
             z["matches_num"], meta["matches_text"], strict=True)]  # fmt: skip
@@ -992,8 +1012,15 @@ class FusedEstimator:
                 return
         else:
             self._gated.clear()
+        relock = self.filter.position_std_m > st.uncertain_std_m
         self.filter.update_general(z, R)  # Table 2 measurement update
         self._counts["fused"] += 1
+        if st.relock_confirm_m > 0.0:
+            # A re-lock is confirmed by a match on a window disjoint from its own.
+            if relock:
+                self._relock_at_m = m.distance_m
+            elif m.distance_m >= self._relock_at_m + st.relock_confirm_m:
+                self._relock_at_m = math.nan
         self._matched_pending = True
         if st.track_heading:
             self._fit_track_heading(m, d)
@@ -1322,7 +1349,8 @@ class FusedEstimator:
         if k >= 0:
             self._f_t, self._f_xy = float(t[k]), xy[k].copy()
         matched, self._matched_pending = self._matched_pending, False
-        return _Emitted(pb, i0, i1, pos, std, matched, self._yaw0, self._xy0)
+        unconfirmed = math.isfinite(self._relock_at_m)
+        return _Emitted(pb, i0, i1, pos, std, matched, self._yaw0, self._xy0, unconfirmed)
 
     def _assemble(self, parts: list[_Emitted]) -> FusedPoseBatch:
         """Fused poses of emitted rows; elementwise, so runs of rows placed alike (the same
@@ -1360,6 +1388,7 @@ class FusedEstimator:
         std = np.full(n, math.inf)
         matched = np.zeros(n, dtype=np.bool_)
         placed = np.zeros(n, dtype=np.bool_)
+        unconfirmed = np.zeros(n, dtype=np.bool_)
         k = 0
         for e in parts:
             m = e.i1 - e.i0
@@ -1369,10 +1398,11 @@ class FusedEstimator:
                 std[k : k + m] = e.std_m
                 matched[k] = e.matched
                 placed[k : k + m] = True
+                unconfirmed[k : k + m] = e.unconfirmed
             k += m
         if st.snap_to_map_m > 0.0 and placed.any():
             pos[placed, :2] = self._snap(pos[placed, :2], std[placed])
-        uncertain = ~(std <= st.uncertain_std_m)
+        uncertain = ~(std <= st.uncertain_std_m) | unconfirmed
         stance = np.concatenate([e.pb.stance[e.i0 : e.i1] for e in parts])
         return FusedPoseBatch(t, pos, std, uncertain, imu_floor, vel, q, stance, matched)
 

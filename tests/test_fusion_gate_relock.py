@@ -24,8 +24,10 @@ def _match(mmap: MagneticMap, d_m: float, s_m: float) -> Match:
 
 
 def _drifted(std_m: float = 1.5, **kw: Any) -> FusedEstimator:
-    """A filter at the map's sample 200 with a 1-sigma ``std_m`` (uncertain above 0.5 m)."""
+    """A filter at the map's sample 200 with a 1-sigma ``std_m`` (uncertain above 0.5 m); each
+    match goes straight to the gate (``relock_matches`` 1: the gate's re-lock alone)."""
     xy = MAP.xy_at(200.0)
+    kw = {"relock_matches": 1, **kw}
     fe = FusedEstimator(replace(FusionSettings(), **kw), MAP, None, (xy[0], xy[1], 0.0))
     assert fe.filter is not None
     fe.filter.C[0, 0] = fe.filter.C[2, 2] = std_m**2
@@ -57,7 +59,7 @@ def test_agreeing_gated_matches_are_fused_past_the_gate_after_the_run() -> None:
     s0 = _far_s()
     off = _drifted()
     _walk_on(off, s0, [0.0, 1.0, 1.0, 1.0])
-    assert off._counts["fused"] == 0 and off._counts["gated"] == 4  # the default: all gated
+    assert off._counts["fused"] == 0 and off._counts["gated"] == 4  # off: all gated
     fe = _drifted(gate_relock_matches=3)
     assert fe.filter is not None
     before = fe.filter.position_m.copy()

@@ -43,8 +43,8 @@ def test_match_std_adds_the_map_and_the_misfit_to_the_matchers_own() -> None:
     assert fe.map is not None
     m = _match(fe.map, 10.0, 20.0, cost=0.1, std_m=0.05)
     assert math.isclose(fe._match_std(m), math.hypot(0.05, 0.18 + 2.0 * 0.1))
-    # Off (the default): the matcher's figure, floored at min_match_std_m.
-    off = _estimator()
+    # Off: the matcher's figure, floored at min_match_std_m.
+    off = _estimator(map_std_m=0.0, cost_std_m=0.0)
     assert off._match_std(m) == 0.05
     assert off._match_std(replace(m, std_m=0.01)) == off.settings.min_match_std_m
 
@@ -72,7 +72,7 @@ def test_a_confident_filter_fuses_at_once_and_one_match_relock_is_the_old_rule()
     s0 = float(fe.map.s_m[200]) + fe.settings.mts_ahead_m
     fe._fuse_match(_match(fe.map, 10.0, s0), 10.0)
     assert fe._counts["fused"] == 1
-    one = _estimator()
+    one = _estimator(relock_matches=1)
     assert one.map is not None
     _make_uncertain(one)
     one._fuse_match(_match(one.map, 10.0, 20.0), 10.0)
@@ -127,3 +127,34 @@ def test_the_relock_state_survives_snapshot_and_restore() -> None:
     assert list(back._relock) == list(fe._relock) and len(back._relock) == 2
     back._fuse_match(_match(fe.map, 12.0, 22.0), 12.0)
     assert back._counts["fused"] == 1
+
+
+def _fuse_where_the_filter_is(fe: FusedEstimator, d_m: float, s_m: float) -> None:
+    """Fuse a match at walked distance ``d_m`` with the filter moved to the foot it implies
+    (no innovation: it cannot be gated)."""
+    assert fe.map is not None and fe.filter is not None
+    m = _match(fe.map, d_m, s_m)
+    fe.filter.x[:, 0] = fe._foot_from_match(m, d_m)
+    fe._fuse_match(m, d_m)
+
+
+def test_a_relock_stays_unconfirmed_until_a_match_a_window_later() -> None:
+    fe = _estimator(relock_matches=1, relock_confirm_m=8.0)
+    assert fe.map is not None
+    _make_uncertain(fe)
+    _fuse_where_the_filter_is(fe, 10.0, 20.0)
+    assert fe._counts["fused"] == 1 and fe._relock_at_m == 10.0
+    assert fe.filter is not None and fe.filter.position_std_m <= fe.settings.uncertain_std_m
+    # Confident again, but 4 m on the window still shares half of the re-locking one's.
+    _fuse_where_the_filter_is(fe, 14.0, 24.0)
+    assert fe._counts["fused"] == 2 and fe._relock_at_m == 10.0
+    back = FusedEstimator.restore(fe.snapshot())
+    assert back._relock_at_m == 10.0
+    for e in (fe, back):
+        _fuse_where_the_filter_is(e, 18.0, 28.0)  # a window on: confirmed
+        assert math.isnan(e._relock_at_m)
+    # Off: nothing is held back.
+    off = _estimator(relock_matches=1, relock_confirm_m=0.0)
+    _make_uncertain(off)
+    _fuse_where_the_filter_is(off, 10.0, 20.0)
+    assert math.isnan(off._relock_at_m)

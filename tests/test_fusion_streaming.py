@@ -6,13 +6,20 @@ from __future__ import annotations
 
 import io
 import json
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 import pytest
 
 from app.sim_suite import device_calibration, initial_pose
-from estimator.fusion import SNAPSHOT_FORMAT, FusedEstimator, FusedPoseBatch, slerp
+from estimator.fusion import (
+    SNAPSHOT_FORMAT,
+    FusedEstimator,
+    FusedPoseBatch,
+    FusionSettings,
+    slerp,
+)
 from estimator.snapshot_io import unpack
 from tests.fusion_support import SHORT, fuse, short_map, walk
 
@@ -87,9 +94,15 @@ def test_streaming_equals_batch_and_snapshot_restores() -> None:
     np.testing.assert_array_equal(streamed.t_s, batch.t_s)
     np.testing.assert_allclose(streamed.position_m, batch.position_m, atol=1e-9)
     np.testing.assert_array_equal(streamed.uncertain, batch.uncertain)
-    # The flag is the filter's std against the threshold; the std grows between matches.
+    # The flag is the filter's std against the threshold, and also raised after a re-lock until
+    # a match a window later confirms it (``relock_confirm_m``); the std grows between matches.
     th = FusedEstimator(None, mm).settings.uncertain_std_m
-    np.testing.assert_array_equal(batch.uncertain, ~(batch.position_std_m <= th))
+    assert np.all(batch.uncertain[~(batch.position_std_m <= th)])
+    off = FusedEstimator(replace(FusionSettings(), relock_confirm_m=0.0), mm, cal,
+                         initial_pose(w)).run(w.samples, chunk=100_000)  # fmt: skip
+    np.testing.assert_allclose(off.position_m, batch.position_m, atol=0)  # the flag alone
+    np.testing.assert_array_equal(off.uncertain, ~(off.position_std_m <= th))
+    assert np.sum(batch.uncertain) > np.sum(off.uncertain)  # a re-lock held back here
     gaps = ~batch.matched[1:]
     assert np.all(np.diff(batch.position_std_m)[gaps] >= -1e-12)
 
