@@ -51,7 +51,10 @@ def main(argv: list[str]) -> int:
         from app.ingest.rowwriter import child_main
     else:
         raise SystemExit(f"usage: python -m app.ingest.child compute|rowwriter (not {which!r})")
-    return child_main()
+    from app.ingest.profiling import helper_profile_path, loop_profile
+
+    with loop_profile(helper_profile_path(which)):  # off unless LODESTONE_PROFILE_OUT is set
+        return child_main()
 
 
 if __name__ == "__main__":

@@ -8,7 +8,8 @@ statistics there at shutdown (``python -m pstats FILE``). Times are that thread'
 call the thread was preempted in (a pipe write that wakes a helper process, say). cProfile adds
 its own cost to every call (some 2× on small functions): read the shares, not the absolute
 times. bench/ingest.py's
-``--profile`` sets it.
+``--profile`` sets it. The helper processes (app.ingest.child) profile their own main thread
+into ``FILE-KIND-PID`` beside it (:func:`helper_profile_path`), written when they exit.
 """
 
 from __future__ import annotations
@@ -22,6 +23,16 @@ from collections.abc import Iterator
 
 log = logging.getLogger("lodestone.ingest")
 PROFILE_VAR = "LODESTONE_PROFILE_OUT"
+
+
+def helper_profile_path(kind: str) -> str:
+    """Where a helper process of ``kind`` writes its profile ("" when profiling is off)."""
+    out = os.environ.get(PROFILE_VAR, "")
+    if not out:
+        return ""
+    root, dot, ext = out.rpartition(".")
+    stem, suffix = (root, dot + ext) if dot and "/" not in ext else (out, "")
+    return f"{stem}-{kind}-{os.getpid()}{suffix}"
 
 
 @contextlib.contextmanager
