@@ -76,10 +76,10 @@ def pose_arrays(p: PoseBatch) -> dict[str, np.ndarray]:
 TrackData = tuple[bytes, float, float, int]
 
 
-def track_data(poses: PoseBatch) -> TrackData:
+def track_data(poses: PoseBatch, zlib_level: int = 6) -> TrackData:
     t0 = float(poses.t_s[0]) if len(poses) else 0.0
     t1 = float(poses.t_s[-1]) if len(poses) else 0.0
-    return pack_arrays(pose_arrays(poses)), t0, t1, len(poses)
+    return pack_arrays(pose_arrays(poses), zlib_level), t0, t1, len(poses)
 
 
 def pose_message(info: SessionInfo, est: Estimator, poses: PoseBatch,
@@ -134,8 +134,9 @@ class Sessions:
     a session opened with a fusion context (its floor has a map). A session whose stored
     snapshot is the IMU estimator's (it began before its floor had a map) stays on it."""
 
-    def __init__(self) -> None:
+    def __init__(self, track_zlib_level: int = 6) -> None:
         self.live: dict[int, tuple[SessionInfo, Estimator | LiveFusion]] = {}
+        self.level = track_zlib_level  # the track chunks' (IngestSettings.track_zlib_level)
 
     def run(self, op: str, sid: int, args: tuple[Any, ...]) -> Any:
         if op == "open":
@@ -158,25 +159,26 @@ class Sessions:
             raise ComputeError(f"session {sid} has no estimator here (open it first)")
         info, est = got
         if isinstance(est, LiveFusion):
-            return _run_fused(op, info, est, args)
+            return _run_fused(op, info, est, args, self.level)
         if op == "step":
             samples, seq, want_snapshot = args
             if isinstance(samples, bytes):  # a binary batch the server has validated already
                 samples = decode_binary(samples).samples
             poses = est.push(samples)
             snap = est.snapshot() if want_snapshot else None
-            return pose_message(info, est, poses, seq), track_data(poses), snap, []
+            return pose_message(info, est, poses, seq), track_data(poses, self.level), snap, []
         if op == "flush":
             (seq,) = args
             poses = est.flush()
-            return pose_message(info, est, poses, seq), track_data(poses), est.snapshot(), \
-                est.samples_seen  # fmt: skip
+            return pose_message(info, est, poses, seq), track_data(poses, self.level), \
+                est.snapshot(), est.samples_seen  # fmt: skip
         if op == "snapshot":
             return est.snapshot()
         raise ValueError(f"unknown estimator operation {op!r}")
 
 
-def _run_fused(op: str, info: SessionInfo, est: LiveFusion, args: tuple[Any, ...]) -> Any:
+def _run_fused(op: str, info: SessionInfo, est: LiveFusion, args: tuple[Any, ...],
+               level: int) -> Any:  # fmt: skip
     """``Sessions.run``'s step, flush and snapshot for a fused session (the same answers)."""
     frame = (info.frame_origin_m, info.frame_yaw_rad)
     if op == "step":
@@ -186,12 +188,13 @@ def _run_fused(op: str, info: SessionInfo, est: LiveFusion, args: tuple[Any, ...
         poses = est.push(samples)
         matches = est.take_matches(info.id)
         snap = est.snapshot() if want_snapshot else None
-        return est.pose_message(info, poses, seq), fused_track_data(frame, poses), snap, matches
+        return est.pose_message(info, poses, seq), fused_track_data(frame, poses, level), snap, \
+            matches  # fmt: skip
     if op == "flush":
         (seq,) = args
         poses = est.flush()
         est.take_matches(info.id)  # the last ones are not published: the session is over
-        return est.pose_message(info, poses, seq), fused_track_data(frame, poses), \
+        return est.pose_message(info, poses, seq), fused_track_data(frame, poses, level), \
             est.snapshot(), est.samples_seen  # fmt: skip
     if op == "snapshot":
         return est.snapshot()
@@ -205,9 +208,10 @@ class ThreadCompute:
     def wants_wire(self, sid: int) -> bool:
         return False  # steps take the decoded samples
 
-    def __init__(self, pool: concurrent.futures.ThreadPoolExecutor) -> None:
+    def __init__(self, pool: concurrent.futures.ThreadPoolExecutor,
+                 track_zlib_level: int = 6) -> None:  # fmt: skip
         self.pool = pool
-        self.sessions = Sessions()
+        self.sessions = Sessions(track_zlib_level)
 
     async def call(self, op: str, sid: int, *args: Any) -> Any:
         return await asyncio.get_running_loop().run_in_executor(
@@ -370,6 +374,8 @@ def _handle(sessions: Sessions, group: list[Request]) -> list[Answer]:
 
 
 def child_main() -> int:
-    sessions = Sessions()
+    from app.ingest.settings import IngestSettings
+
+    sessions = Sessions(IngestSettings.from_env().track_zlib_level)
     # At most 8 answers held back for the group: each step is a fraction of a millisecond.
     return serve(lambda group: _handle(sessions, group), max_group=8, prepare=_warm_up)

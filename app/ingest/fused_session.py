@@ -205,9 +205,9 @@ class LiveFusion:
         }  # fmt: skip
 
 
-def fused_track_data(frame: tuple[tuple[float, float, float], float],
-                     poses: FusedPoseBatch) -> tuple[bytes, float, float, int]:  # fmt: skip
+def fused_track_data(frame: tuple[tuple[float, float, float], float], poses: FusedPoseBatch,
+                     zlib_level: int = 6) -> tuple[bytes, float, float, int]:  # fmt: skip
     """A fused batch's track chunk as stored (compute.TrackData)."""
     t0 = float(poses.t_s[0]) if len(poses) else 0.0
     t1 = float(poses.t_s[-1]) if len(poses) else 0.0
-    return pack_arrays(fused_arrays(frame, poses)), t0, t1, len(poses)
+    return pack_arrays(fused_arrays(frame, poses), zlib_level), t0, t1, len(poses)

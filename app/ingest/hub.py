@@ -447,7 +447,7 @@ class Hub:
         # Guidance steps, and the estimators too when they run in this process.
         self.cpu = concurrent.futures.ThreadPoolExecutor(n, thread_name_prefix="estimator")
         procs = settings.processes if settings.processes >= 0 else (os.cpu_count() or 2)
-        here = ThreadCompute(self.cpu)
+        here = ThreadCompute(self.cpu, settings.track_zlib_level)
         self.estimators: ThreadCompute | ProcessCompute = (
             ProcessCompute(procs, here) if procs > 0 else here
         )

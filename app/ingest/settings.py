@@ -18,6 +18,7 @@
 | ``LODESTONE_HELLO_TIMEOUT_S``     | ``hello_timeout_s``     | 10 |
 | ``LODESTONE_TRACK_WRITES_IN_FLIGHT`` | ``track_writes_in_flight`` | 8 (per session) |
 | ``LODESTONE_GIL_SWITCH_INTERVAL_S`` | ``gil_switch_interval_s`` | 0.0005 (0: Python's) |
+| ``LODESTONE_TRACK_ZLIB_LEVEL``    | ``track_zlib_level``    | 6 (0: stored, 1-9: zlib's levels) |
 """
 
 from __future__ import annotations
@@ -52,6 +53,13 @@ class IngestSettings:
     gil_switch_interval_s: float = 0.0005
     refine_at_end: bool = True
     refiner_nice: int = 10  # the refiner process's niceness (0: as the server)
+    # How hard a live batch's track chunk is compressed (zlib, in the estimator process): at 6
+    # a quarter to half of that process's CPU per IMU-only batch, for ~20 % fewer bytes than 0.
+    track_zlib_level: int = 6
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.track_zlib_level <= 9:
+            raise ValueError(f"track_zlib_level: {self.track_zlib_level} is not a zlib level 0-9")
 
     @classmethod
     def from_env(cls, environ: Mapping[str, str] | None = None) -> IngestSettings:
