@@ -157,6 +157,33 @@ def bench_walks(seconds: float, seed: int = 1, count: int = WALK_POOL) -> list[B
     return out
 
 
+BATCH_SAMPLES = 20  # samples per batch a device sends (10 batches a second at 200 Hz)
+
+
+class PreEncodedClient(DeviceClient):
+    """A DeviceClient whose batches were encoded before the run (``wire[seq]``: the bytes
+    ``DeviceClient._encode`` makes for that batch, made by it in :func:`_encoded`); it sends
+    them over its websocket as any client does."""
+
+    def __init__(self, url: str, token: str, samples: Any, wire: list[bytes],
+                 **kw: Any) -> None:  # fmt: skip
+        super().__init__(url, token, samples, **kw)
+        if len(wire) != len(self.bounds):
+            raise ValueError(f"{len(wire)} encoded batches for {len(self.bounds)}")
+        self.wire = wire
+
+    def _encode(self, seq: int) -> bytes | str:
+        return self.wire[seq]
+
+
+def _encoded(w: BenchWalk) -> list[bytes]:
+    """``w``'s batches as a DeviceClient streaming it sends them (binary float64)."""
+    c = DeviceClient("ws://unused", "unused", w.samples, batch_samples=BATCH_SAMPLES, **w.client)
+    out = [c._encode(seq) for seq in range(len(c.bounds))]
+    assert all(isinstance(b, bytes) for b in out)
+    return out  # type: ignore[return-value]
+
+
 def _prepare(db_url: str, walks: list[BenchWalk], mapped: bool) -> tuple[int, list[str], int]:
     """The demo building, its floor surveyed when ``mapped``, a device per walk in ``walks``
     (calibrated as its walk); the floor id, the tokens and the survey's edge map versions."""
@@ -334,10 +361,15 @@ def run_bench(devices: int, seconds: float, seed: int = 1, show_log: bool = Fals
                 if "received_unix_s" in m:
                     latencies.append(1000.0 * (m["published_unix_s"] - m["received_unix_s"]))
 
+            # Each walk's batches encoded once, here (the bytes DeviceClient would make): the
+            # devices share this process and the machine's two cores with the server, so their
+            # CPU is the sending and receiving, not re-encoding the same six walks per device.
+            wires = {id(w): _encoded(w) for w in mine}
             clients = [
-                DeviceClient(f"ws://127.0.0.1:{ports[i % instances]}/ws/device", tok, w.samples,
-                             start={"floor_id": floor_id}, speed=1.0, batch_samples=20,
-                             on_pose=on_pose, seed=i, give_up_after_s=60.0, **w.client)
+                PreEncodedClient(f"ws://127.0.0.1:{ports[i % instances]}/ws/device", tok,
+                                 w.samples, wires[id(w)], start={"floor_id": floor_id},
+                                 speed=1.0, batch_samples=BATCH_SAMPLES, on_pose=on_pose,
+                                 seed=i, give_up_after_s=60.0, **w.client)
                 for i, (tok, w) in enumerate(zip(tokens, mine, strict=True))
             ]  # fmt: skip
 
