@@ -186,7 +186,7 @@ def ablation_variants(base: FusionSettings) -> list[tuple[str, FusionSettings | 
         ("+ innovation gate", gate),
         ("+ likelihood within the filter's prior", prior),
         ("+ IMU distance scale from the matches", scale),
-        (f"+ the foot {base.foot_lateral_m:.2f} m right of the body (defaults before)", lateral),
+        (f"+ foot {base.foot_lateral_m:.2f} m right of body (old defaults)", lateral),
         ("+ rotation-free features (|B|)", rotation),
         ("+ distance scales 0.88-1.12 tried", rot_scales),
         ("+ match std + map 0.18 m, 2 m/cost", honest),
