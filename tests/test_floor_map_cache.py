@@ -124,3 +124,30 @@ def test_the_cache_holds_at_most_its_size() -> None:
         cache.get(k, lambda k=k: make(k))  # type: ignore[misc]
     # 1 made, 2 made, 1 held, 3 made (2 dropped: least recently used), 1 held, 2 made again.
     assert made == [1, 2, 3, 2] and cache.made == 4
+
+
+def test_an_estimator_process_is_sent_each_floor_map_once_and_drops_what_the_server_says() -> None:
+    from app.ingest.compute import MAPS_PER_PROCESS, Sessions, _Child
+    from maps.floor_map import FloorMap
+    from tests.test_floor_map import _map
+
+    child, sessions = _Child(0), Sessions()  # the server's end of a process, and the process's
+    maps = [FloorMap(_map(5, 0.0, 1.0, 10.0 * k), [[(k, 1, False)]])
+            for k in range(MAPS_PER_PROCESS + 1)]  # fmt: skip
+
+    def ctx(fm: FloorMap) -> FusionContext:
+        return FusionContext(fm, None, (1.0, 2.0, 0.5), 0.01)
+
+    first = child.by_ref(ctx(maps[0]))
+    again = child.by_ref(ctx(maps[0]))
+    assert first.floor_map is maps[0] and again.floor_map is None and again.ref == first.ref
+    got = [sessions.context(first), sessions.context(again)]
+    assert all(c.floor_map is maps[0] for c in got)
+    assert got[1].initial_pose == (1.0, 2.0, 0.5) and got[1].mts_baseline_m == 0.01
+    for fm in maps[1:]:  # one more than a process keeps: the least recently sent is dropped
+        sessions.context(child.by_ref(ctx(fm)))
+    assert id(maps[0]) not in sessions.maps and len(sessions.maps) == MAPS_PER_PROCESS
+    assert set(sessions.maps) == set(child.maps)
+    resent = child.by_ref(ctx(maps[0]))  # dropped there, so sent whole again
+    assert resent.floor_map is maps[0] and sessions.context(resent).floor_map is maps[0]
+    assert set(sessions.maps) == set(child.maps)

@@ -22,6 +22,7 @@ id.
 from __future__ import annotations
 
 import asyncio
+import collections
 import concurrent.futures
 import contextlib
 import logging
@@ -37,7 +38,7 @@ from app.ingest.protocol import decode_binary
 from estimator import Estimator, PoseBatch, Samples
 from estimator.quaternion import qabout_z, qmul
 from maps.arrays import pack_arrays
-from maps.floor_map import FusionContext
+from maps.floor_map import FloorMap, FusionContext
 
 log = logging.getLogger("lodestone.ingest")
 
@@ -123,6 +124,25 @@ StepResult = tuple[dict[str, Any] | None, TrackData, bytes | None, list[dict[str
 FlushResult = tuple[dict[str, Any] | None, TrackData, bytes, int]
 
 
+MAPS_PER_PROCESS = 4  # floor maps an estimator process keeps for the next sessions opened there
+
+
+@dataclass(frozen=True)
+class ContextByRef:
+    """A fusion context as an ``open`` sends it to an estimator process: its floor map (some
+    0.8 MB pickled for the demo floor) only the first time that process gets it, else only
+    ``ref``, the map the process holds already (ProcessCompute: the server keeps every map a
+    process holds alive, so a ``ref``, the map object's id, is never another map's meanwhile);
+    ``evict``: the refs the process drops first (the server's choice, so both ends agree)."""
+
+    ref: int
+    floor_map: FloorMap | None  # None: the process holds ``ref`` already
+    evict: tuple[int, ...]
+    mts_calibration: Any
+    initial_pose: tuple[float, float, float] | None
+    mts_baseline_m: float | None
+
+
 class ComputeError(RuntimeError):
     """The estimator process of a session is gone (its state with it): the session resumes from
     its stored snapshot and batches on its next connection."""
@@ -137,10 +157,24 @@ class Sessions:
     def __init__(self, track_zlib_level: int = 6) -> None:
         self.live: dict[int, tuple[SessionInfo, Estimator | LiveFusion]] = {}
         self.level = track_zlib_level  # the track chunks' (IngestSettings.track_zlib_level)
+        self.maps: dict[int, FloorMap] = {}  # ContextByRef.ref → the floor map held here
+
+    def context(self, c: ContextByRef) -> FusionContext:
+        """The fusion context an ``open`` sent by reference, with the map held here."""
+        for ref in c.evict:
+            self.maps.pop(ref, None)
+        if c.floor_map is not None:
+            self.maps[c.ref] = c.floor_map
+        fm = self.maps.get(c.ref)
+        if fm is None:  # never expected: the server sends a map before naming it
+            raise ComputeError(f"floor map {c.ref} is not held by this estimator process")
+        return FusionContext(fm, c.mts_calibration, c.initial_pose, c.mts_baseline_m)
 
     def run(self, op: str, sid: int, args: tuple[Any, ...]) -> Any:
         if op == "open":
             info, snap, ctx = args if len(args) == 3 else (*args, None)
+            if isinstance(ctx, ContextByRef):
+                ctx = self.context(ctx)
             est: Estimator | LiveFusion
             if ctx is not None and (snap is None or is_fused_snapshot(snap)):
                 est = LiveFusion(ctx, snap)
@@ -236,6 +270,22 @@ class _Child(ChildProcess):
     def __init__(self, index: int) -> None:
         super().__init__(f"estimator {index}", "compute")
         self.sessions = 0  # pinned here now
+        # The floor maps this process holds (ContextByRef), least recently sent first; kept
+        # alive here so that no other map gets one's id while the process holds it.
+        self.maps: collections.OrderedDict[int, FloorMap] = collections.OrderedDict()
+
+    def by_ref(self, ctx: FusionContext) -> ContextByRef:
+        """``ctx`` as this process's ``open`` takes it: its map sent only if not held there."""
+        fm = ctx.floor_map
+        ref = id(fm)
+        held = self.maps.get(ref) is fm
+        self.maps[ref] = fm
+        self.maps.move_to_end(ref)
+        evict = []
+        while len(self.maps) > MAPS_PER_PROCESS:
+            evict.append(self.maps.popitem(last=False)[0])
+        return ContextByRef(ref, None if held else fm, tuple(evict), ctx.mts_calibration,
+                            ctx.initial_pose, ctx.mts_baseline_m)  # fmt: skip
 
 
 class ProcessCompute:
@@ -274,6 +324,7 @@ class ProcessCompute:
             if c.alive:
                 continue
             c.sessions = 0
+            c.maps.clear()  # a new process holds nothing yet
             try:
                 await c.start()
                 assert c.ready is not None
@@ -284,8 +335,9 @@ class ProcessCompute:
     async def open(self, sid: int, info: SessionInfo, snap: bytes | None,
                    ctx: FusionContext | None = None) -> asyncio.Future[Any]:  # fmt: skip
         """Pin the session to a process and send its estimator (restored from ``snap``; a
-        fusion context, the floor map with it, is pickled down the pipe once, here); the
-        answer's future is returned, not awaited (the session's next requests queue behind it)."""
+        fusion context goes as a :class:`ContextByRef`, its floor map only if that process
+        does not hold it yet); the answer's future is returned, not awaited (the session's next
+        requests queue behind it)."""
         old = self.pinned.pop(sid, None)
         if old is not None:
             old.sessions -= 1
@@ -298,7 +350,7 @@ class ProcessCompute:
         child = min(alive, key=lambda c: c.sessions)
         child.sessions += 1
         self.pinned[sid] = child
-        return child.send("open", (sid, info, snap, ctx))
+        return child.send("open", (sid, info, snap, None if ctx is None else child.by_ref(ctx)))
 
     async def call(self, op: str, sid: int, *args: Any) -> Any:
         if sid in self.here:
