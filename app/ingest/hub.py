@@ -476,6 +476,10 @@ class Hub:
             url.get_backend_name() == "sqlite" and url.database in (None, "", ":memory:")
         ):  # a child cannot open an in-memory database
             self.writer.rows = RowWriter(url.render_as_string(hide_password=False))
+        # The batch checks' kernels loaded now on a thread (app.ingest.protocol.warm_up), not at
+        # the first batch on the event loop; not awaited: a stale numba cache (a compile) must
+        # not hold the start-up either.
+        self.cpu.submit(_warm_checks)
         self.writer.start()
         self.spawn(self._sweep())
         if self.factory.kw["bind"].dialect.name == "sqlite":
@@ -728,6 +732,15 @@ def snapshot_due(batches: int, every: int, t_s: float | None, last_t_s: float | 
     if min_s <= 0.0:
         return True
     return t_s is not None and last_t_s is not None and t_s - last_t_s >= min_s
+
+
+def _warm_checks() -> None:
+    from app.ingest.protocol import warm_up
+
+    try:
+        warm_up()
+    except Exception:  # the first batch loads them instead
+        log.exception("the batch checks' kernels were not loaded at start-up")
 
 
 def _log_open_failure(fut: asyncio.Future[Any]) -> None:

@@ -623,3 +623,18 @@ def samples_from_arrays(arrays: dict[str, NDArray[Any]]) -> Samples:
         np.asarray(arrays["mag_ut"], dtype=np.float64) if "mag_ut" in arrays else None,
         np.asarray(arrays["mts_ut"], dtype=np.float64) if "mts_ut" in arrays else None,
     )
+
+
+def warm_up() -> None:
+    """Load the compiled checks (app.ingest.fastcheck, numba's cache) by decoding a small
+    binary and a JSON batch: the server calls this at start-up, on a thread, so that the first
+    batch after a start does not compile or load them on the event loop (which holds every
+    connection for as long: seconds, minutes on a loaded machine with a stale cache)."""
+    n = 2
+    t = np.array([0.0, 0.005])
+    acc = np.tile([0.0, 0.0, 9.81], (n, 1))
+    gyr = np.zeros((n, 3))
+    s = Samples(t, acc, gyr, np.tile([20.0, 0.0, -40.0], (n, 1)), np.full((n, 4, 3), 30.0))
+    for float64 in (True, False):
+        decode_binary(encode_batch_binary(Batch(0, s), float64=float64))
+    decode_text(encode_batch_json(Batch(0, s)))
