@@ -398,7 +398,11 @@ def run_bench(devices: int, seconds: float, seed: int = 1, show_log: bool = Fals
             for p in procs:
                 p.terminate()
             for p in procs:
-                p.wait(30)
+                try:
+                    p.wait(60)
+                except subprocess.TimeoutExpired:  # a server too loaded to stop: the run
+                    p.kill()  # was measured already; its helpers go with it (app.ingest.child)
+                    p.wait(30)
             if show_log:
                 print((data / "server.log").read_text()[-3000:], file=sys.stderr)
         stored = _stored_samples(db_url) - warm
