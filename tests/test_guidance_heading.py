@@ -185,3 +185,59 @@ def test_a_fused_live_session_sends_the_walking_direction() -> None:
     assert all(math.isfinite(r) for _, r in pairs)
     err = np.degrees(np.abs([math.remainder(h - r, math.tau) for h, r in pairs]))
     assert float(np.max(err)) < 10.0, float(np.max(err))
+
+
+def _reroute_ways(scenario: str, profile: str, seed: int) -> list[tuple[str, str, float]]:
+    """A scenario walk that leaves R1 (app.guidance_suite.SCENARIOS), guided from its true
+    positions and walking direction: each reroute message's kind and direction said, and the
+    angle (deg) between the walker's true direction of travel over the last metre when it is
+    said and the new route's first 2 m."""
+    from app.guidance_suite import SCENARIOS, with_route
+
+    b = demo_building()
+    route, nodes = SCENARIOS[scenario]
+    w = simulate_walk(with_route(b, "left", nodes), "left", profile, seed, noiseless=True,
+                      with_mts=False)  # fmt: skip
+    t, xy = w.truth.t_s[::20], w.truth.position_m[::20, :2]
+    h = travel_headings(t, xy)
+    g = demo_graph(b)
+    s = GuidanceSession(g, planned_route(g, b, route))
+    out: list[tuple[str, str, float]] = []
+    for i in range(len(t)):
+        travel = float(h[i]) if math.isfinite(h[i]) else None
+        p = GuidancePose(float(t[i]), (float(xy[i, 0]), float(xy[i, 1])), position_std_m=0.3,
+                         travel_heading_rad=travel)  # fmt: skip
+        for m in s.update(p):
+            if not (isinstance(m, GuidanceMessage) and m.details.get("rerouted")):
+                continue
+            assert s.route is not None
+            leg = s.route.legs[0]
+            way = np.subtract(leg.point_at(min(2.0, leg.length_m)), leg.point_at(0.0))
+            j = i
+            while j > 0 and math.dist(xy[j], xy[i]) < 1.0:
+                j -= 1
+            walk = xy[i] - xy[j]
+            rel = math.atan2(walk[0] * way[1] - walk[1] * way[0], float(walk @ way))
+            out.append((m.kind, str(m.direction), math.degrees(rel)))
+            # The message's first words are its way: "turn around" only with direction back;
+            # "walk forward" (capitalised) only with direction forward.
+            text = m.text.split(". ")[-1] if m.kind == "rerouted" else m.text
+            assert ("Turn around" in text) == (m.direction == "back"), m.text
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scenario", ["turn_back", "wrong_turn"])
+def test_a_reroute_begins_with_the_way_from_where_the_walker_goes(scenario: str) -> None:
+    """Every reroute ("New route", off route, the wrong way) tells the walker first which way
+    the new route goes from the way they are walking, as NavCog does: "turn around" when it is
+    behind them, "walk forward" only when it is ahead (within 90°) — never "New route. Walk
+    forward" to a walker walking back. A walker standing when rerouted is taken to face the
+    way they last walked."""
+    said = [w for prof in ("cane", "typical", "brisk") for seed in (11, 12)
+            for w in _reroute_ways(scenario, prof, seed)]  # fmt: skip
+    assert len(said) >= 12 and any(d == "back" for _, d, _ in said)
+    bad = [(k, d, round(rel)) for k, d, rel in said
+           if (d == "forward" and abs(rel) > 90.0)
+           or (d == "back" and abs(rel) < 90.0)]  # fmt: skip
+    assert not bad, bad

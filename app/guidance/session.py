@@ -106,6 +106,15 @@ class GuidanceSettings:
     route's direction, averaged over about ``travel_offset_walk_m`` walked; a difference more
     than ``travel_offset_gate_deg`` from the offset so far is not learnt (a walker turning
     back is not drift)."""
+    travel_memory_s: float = 10.0
+    """A walker standing when rerouted has no direction of travel: the last one, this recent,
+    is taken as the way they face (a walker who stops to listen has not turned round)."""
+    reroute_way_m: float = 2.0
+    """The new route's first direction is taken over its first this many metres (a route from
+    beside a junction may begin with a few centimetres the other way: turns cluster at 2 m)."""
+    reroute_forward_deg: float = 30.0
+    """The new route within this of the walker's direction is "walk forward"; more than
+    ``reverse_angle_deg`` from it, "turn around" first; between, the turn (NavCog's way)."""
     warning_repeat_s: float = 8.0
     """An off-route or wrong-way warning is not repeated sooner than this."""
     on_route_clear_m: float = 10.0
@@ -263,6 +272,8 @@ class GuidanceSession:
         self._off_since: float | None = None
         self._reversed_since: float | None = None
         self._travel_offset_sc = (1.0, 0.0)
+        self._last_travel: tuple[float, float] | None = None
+        """(t_s, rad) of the last direction of travel given, less the learnt offset."""
         """cos, sin of the IMU heading's learnt offset from the route (see _learn_offset)."""
         self._offset_xy: tuple[float, float] | None = None
         self._last_warning_t = -math.inf
@@ -323,6 +334,9 @@ class GuidanceSession:
         n = len(recent)
         self._xy = (sum(x for x, _ in recent) / n, sum(y for _, y in recent) / n)
 
+        travel = self._travel_rad(p)
+        if travel is not None:
+            self._last_travel = (p.t_s, travel)
         self._std = p.position_std_m if math.isfinite(p.position_std_m) else math.inf
         self._std = min(self._std, self._start_std_m(p))
         hard = not self._std <= self.settings.uncertain_std_m
@@ -727,16 +741,54 @@ class GuidanceSession:
                 return d - d0 >= need, s0 - s >= need
         return False, False
 
+    def _walker_heading(self, p: GuidancePose) -> float | None:
+        """Which way the walker goes (or, standing, faces), rad: the pose's direction of travel
+        less the learnt offset (the IMU's: it sees a U-turn that a map-matched position following
+        the map onwards does not), else the position's own over the last 1.5 m, else the last
+        direction of travel within travel_memory_s; None if none is known."""
+        h = self._travel_rad(p)
+        if h is not None:
+            return h
+        h = self._motion_heading()
+        if h is not None:
+            return h
+        last = self._last_travel
+        if last is not None and p.t_s - last[0] <= self.settings.travel_memory_s:
+            return last[1]
+        return None
+
+    def _route_way(self, heading: float | None) -> str:
+        """The way to the new route from the walker's ``heading``: its first reroute_way_m
+        against the heading; "back" beyond reverse_angle_deg (in a corridor the way back is
+        behind, whatever the few degrees of the heading's drift), "forward" within
+        reroute_forward_deg, else the turn's direction."""
+        if heading is None:
+            return "forward"
+        st = self.settings
+        leg = self._leg
+        a = np.asarray(leg.point_at(0.0))
+        v = np.asarray(leg.point_at(min(st.reroute_way_m, leg.length_m))) - a
+        if float(np.hypot(v[0], v[1])) < 0.1:
+            v = leg.tangent_at(0.0)
+        c, sn = math.cos(heading), math.sin(heading)
+        rel = math.atan2(c * v[1] - sn * v[0], c * v[0] + sn * v[1])
+        if abs(rel) > math.radians(st.reverse_angle_deg):
+            return "back"
+        if abs(rel) < math.radians(st.reroute_forward_deg):
+            return "forward"
+        return turn_direction(rel)
+
     def _warn(
         self, kind: str, p: GuidancePose, travel_rad: float | None = None
     ) -> list[GuidanceMessage | Alert]:
         """Reroute from here, say the way back, alert the caregiver. ``travel_rad``: the
-        walking direction was seen reversed (:meth:`_reversed`): the way is judged from it, and
-        a way against it by more than reverse_angle_deg is "turn around" (in a corridor the
-        way back is behind, whatever the IMU's few degrees of drift)."""
+        walking direction seen reversed (:meth:`_reversed`); else the walker's heading is
+        :meth:`_walker_heading`. The new route is routed from that heading (a U-turn costs
+        uturn_penalty_m) and its first instruction said from it (:meth:`_route_way`): a walker
+        walking back is told "turn around" first, never "walk forward"."""
         self._last_warning_t = p.t_s
         self._reversed_since = None
-        heading = self._motion_heading() if travel_rad is None else travel_rad
+        heading = self._walker_heading(p) if travel_rad is None else travel_rad
         before = self.route
         try:
             self._plan(p, heading)
@@ -747,17 +799,7 @@ class GuidanceSession:
         self._s_at_warning = 0.0
         self._off_since = None
         assert self.route is not None
-        first = self._leg.tangent_at(0.0)
-        rel = None
-        if heading is not None:
-            rel = math.atan2(
-                math.cos(heading) * first[1] - math.sin(heading) * first[0],
-                math.cos(heading) * first[0] + math.sin(heading) * first[1],
-            )
-        way = "forward" if rel is None else turn_direction(rel)
-        if (travel_rad is not None and rel is not None
-                and abs(rel) > math.radians(self.settings.reverse_angle_deg)):  # fmt: skip
-            way = "back"
+        way = self._route_way(heading)
         offset = getattr(self, "_plan_offset_m", 0.0)
         payload = {
             "xy_m": [round(v, 2) for v in p.xy_m],
@@ -765,24 +807,30 @@ class GuidanceSession:
             "lateral_m": round(self._d, 2),
             "new_route_m": round(self.route.length_m, 1),
         }
+
+        def first_steps() -> str:
+            walk = self._phrase_walk()
+            if way == "forward":
+                return capitalise(walk)
+            return capitalise(turn_words(way)) + ", then " + walk
+
         if kind == "off_route" or way == "back":
             k: InstructionKind = "off_route" if kind == "off_route" else "wrong_way"
             lead = ("You may be off the route." if k == "off_route"
                     else "You may be walking the wrong way.")  # fmt: skip
 
             def render() -> tuple[str, float | None, str | None, dict[str, Any]]:
-                first_action = capitalise(turn_words(way)) + ", then " if way != "forward" else ""
                 back = ""
                 if offset > 1.5:
                     back = f" The route is {say_distance(offset)} away."
-                text = f"{lead}{back} {first_action}{self._phrase_walk()}."
+                text = f"{lead}{back} {first_steps()}."
                 return text, offset, way, {"rerouted": True, "route_m": self.route_length()}
 
             self._say(k, Priority.URGENT, render, key=self._rkey("warn"))
         else:
             self._say("rerouted", Priority.URGENT,
-                      lambda: ("New route. " + capitalise(self._phrase_walk()) + ".", None,
-                               "forward", {"rerouted": True, "route_m": self.route_length()}),
+                      lambda: ("New route. " + first_steps() + ".", None, way,
+                               {"rerouted": True, "route_m": self.route_length()}),
                       key=self._rkey("warn"))  # fmt: skip
         self._told.add(self._rkey("start"))
         return self._alert("off_route" if kind == "off_route" else "wrong_way", payload)
