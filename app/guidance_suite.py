@@ -38,6 +38,7 @@ import numpy as np
 from app.docs_sections import write_section
 from app.guidance import Alert, GuidanceMessage, GuidancePose, GuidanceSession, GuidanceSettings
 from app.guidance.heading import travel_headings
+from app.guidance.messages import turn_direction
 from app.sim_suite import (
     ROUTES,
     SENSORS,
@@ -266,10 +267,14 @@ def guide(
     poses: GuidedPoses,
     settings: GuidanceSettings | None = None,
     trace: list[tuple[float, float]] | None = None,
+    routes: dict[int, tuple[GuideRoute, int]] | None = None,
 ) -> tuple[GuidanceSession, list[tuple[GuidanceMessage | Alert, int]]]:
     """Feed the poses to a session following ``planned``; every item with its pose row.
     ``trace``: appended, per pose row, guidance's tolerance for what was due and the 1-sigma it
-    judged against it (``need_std_m``, ``std_m``, m; NaN where no pose could be given)."""
+    judged against it (``need_std_m``, ``std_m``, m; NaN where no pose could be given).
+    ``routes``: filled with each message's route and leg when it was said, by ``seq`` (a
+    message's ``turn_index`` is an index into that leg's features, not the planned route's
+    once the session has rerouted)."""
     s = GuidanceSession(graph, planned, settings=settings)
     log: list[tuple[GuidanceMessage | Alert, int]] = []
     last = (math.nan, math.nan)
@@ -290,6 +295,8 @@ def guide(
             continue
         for m in s.update(p):
             log.append((m, k))
+            if routes is not None and isinstance(m, GuidanceMessage) and s.route is not None:
+                routes[m.seq] = (s.route, int(s.diagnostics()["leg"]))
         if trace is not None:
             d = s.diagnostics()
             trace.append((d["need_std_m"], d["std_m"]))
@@ -333,9 +340,15 @@ def measure(
     settings: GuidanceSettings | None = None,
 ) -> GuidanceRun:
     """Guide one walk and measure every message against the true position (module docstring)."""
-    session, log = guide(graph, planned, poses, settings)
+    said_on: dict[int, tuple[GuideRoute, int]] = {}
+    session, log = guide(graph, planned, poses, settings, routes=said_on)
     true = poses.true_xy_m
     msgs = [(m, k) for m, k in log if isinstance(m, GuidanceMessage)]
+
+    def turn_of(m: GuidanceMessage, key: str = "turn_index") -> int | None:
+        """The planned turn a message's ``key`` (turn_index, next_turn_index) refers to."""
+        return _planned_turn(planned, said_on.get(m.seq), m.details.get(key))
+
     overlaps = sum(1 for (a, _), (b, _) in zip(msgs[:-1], msgs[1:], strict=True)
                    if b.t_s < a.t_s + a.duration_s - 1e-9)  # fmt: skip
     leg = planned.legs[0]
@@ -367,14 +380,14 @@ def measure(
             continue  # a scenario's walker leaves the route at this turn, by design
         fxy = np.array(f.xy_m)
         told = [k for m, k in msgs
-                if (m.kind == "approach" and m.details.get("turn_index") == i)
+                if (m.kind == "approach" and turn_of(m) == i)
                 or (m.kind in ("start", "turn", "rerouted", "resume")
-                    and m.details.get("next_turn_index") == i)]  # fmt: skip
-        now = [(m, k) for m, k in msgs if m.kind == "turn" and m.details.get("turn_index") == i]
+                    and turn_of(m, "next_turn_index") == i)]  # fmt: skip
+        now = [(m, k) for m, k in msgs if m.kind == "turn" and turn_of(m) == i]
         announce = float(np.linalg.norm(true[told[-1]] - fxy)) if told else math.nan
         turn_m = float(np.linalg.norm(true[now[0][1]] - fxy)) if now else math.nan
         ok = True
-        said = [(m, k) for m, k in msgs if m.details.get("turn_index") == i and m.direction]
+        said = [(m, k) for m, k in msgs if turn_of(m) == i and m.direction]
         for m, k in said:
             sign = _path_turn_sign(true, k, fxy)
             want = "left" if sign > 0 else "right"
@@ -387,7 +400,7 @@ def measure(
         told_unc = any(m.kind == "uncertain" and k0 <= k <= k1 for m, k in msgs)
         told_unc |= any(session_uncertain_at(session, float(poses.t_s[k])) for k in rows[-1:])
         flagged = bool(rows.size and np.any(poses.uncertain[k0 : k1 + 1]))
-        app = [k for m, k in msgs if m.kind == "approach" and m.details.get("turn_index") == i]
+        app = [k for m, k in msgs if m.kind == "approach" and turn_of(m) == i]
         approach = float(np.linalg.norm(true[app[-1]] - fxy)) if app else math.nan
         tr = TurnResult(i, str(now[0][0].direction if now else
                                (said[0][0].direction if said else "")),
@@ -425,6 +438,26 @@ def measure(
                        float(np.mean(poses.uncertain)), tuple(turns), arrival, len(arr),
                        tuple(wrong), sum(1 for m, _ in msgs if m.kind == "uncertain"), overlaps,
                        told_m, rerouted, transcript, arrival_uncertain)  # fmt: skip
+
+
+def _planned_turn(
+    planned: GuideRoute, said_on: tuple[GuideRoute, int] | None, index: Any
+) -> int | None:
+    """The index in the planned route's (first) leg of the turn a message refers to by
+    ``index`` into the features of the leg it was said on (``said_on``: route and leg): the same
+    index on the planned route; after a reroute, the planned turn at the same place (within
+    0.5 m) turning the same way, else None (the new route's turn is none of the planned ones)."""
+    if index is None:
+        return None
+    if said_on is None or (said_on[0] is planned and said_on[1] == 0):
+        return int(index)
+    route, leg_i = said_on
+    f = route.legs[leg_i].features[int(index)]
+    for j, g in enumerate(planned.legs[0].features):
+        if (g.kind == "turn" and math.dist(g.xy_m, f.xy_m) < 0.5
+                and turn_direction(g.angle_rad) == turn_direction(f.angle_rad)):  # fmt: skip
+            return j
+    return None
 
 
 def diagnose_turn(

@@ -1,0 +1,46 @@
+"""The guidance suite's measurement itself (app/guidance_suite.py), on walks of the simulator's
+truth that do something the suite's walks may or may not: here a walker who steps off the route
+and back, so that guidance reroutes in the middle of a route walk."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from app.guidance_suite import GuidedPoses, demo_graph, measure, planned_route, true_poses
+from estimator.sim.building import demo_building
+from estimator.sim.walk import simulate_walk
+
+
+def _sidestep(p: GuidedPoses, x0_m: float, x1_m: float, out_m: float) -> GuidedPoses:
+    """The walk with a step ``out_m`` north off R1's north corridor (y = 40 m) between x0 and
+    x1 (ramps of 2 m either side), in the true positions and the guided ones alike."""
+    xy = p.true_xy_m.copy()
+    x = xy[:, 0]
+    corridor = np.abs(xy[:, 1] - 40.0) < 0.5
+    ramp = np.clip(np.minimum(x - x0_m, x1_m - x) / 2.0, 0.0, 1.0)
+    xy[:, 1] += np.where(corridor, out_m * ramp, 0.0)
+    return GuidedPoses(p.t_s, xy, p.std_m, p.uncertain, xy, p.travel_heading_rad)
+
+
+def test_turns_after_a_reroute_are_measured_against_the_planned_turns() -> None:
+    """A walker on R1 who steps 3.5 m off the north corridor (x 14–24 m) and back is told off
+    route and rerouted; the new route leads on through the same turns. Each of R1's turns after
+    the reroute is the new route's turn at the same place: measured there, they are guided as
+    on the walk without the step (the new route's turn_index counts its own features, so taken
+    as the planned route's index it names another turn, metres away)."""
+    b = demo_building()
+    g = demo_graph(b)
+    w = simulate_walk(b, "R1", "typical", 5, noiseless=True, with_mts=False)
+    planned = planned_route(g, b, "R1")
+    straight = measure("R1", "route", "R1", "typical", 5, "truth", g, planned, true_poses(w))
+    assert all(t.guided for t in straight.turns) and straight.bars_met
+    stepped = measure("R1-step", "route", "R1", "typical", 5, "truth", g, planned,
+                      _sidestep(true_poses(w), 14.0, 24.0, 3.5))  # fmt: skip
+    warned = [m for m in stepped.messages if m["kind"] == "off_route"]
+    assert warned and warned[0]["details"]["rerouted"]
+    after = [t for t in stepped.turns if t.index in (2, 5, 6)]  # j-nc, j-cs, door C127
+    assert len(after) == 3
+    assert all(t.guided and t.turn_m <= 1.0 and t.direction_ok for t in after), [
+        (t.index, t.announce_m, t.turn_m, t.turn_messages, t.missed) for t in after
+    ]
+    assert not stepped.wrong and stepped.arrival_ok
