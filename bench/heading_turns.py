@@ -133,6 +133,46 @@ def _clip_loss(gyro: np.ndarray) -> np.ndarray:
     return lost
 
 
+def tilt_gained(rec: Recording) -> list[dict[str, float]]:
+    """Per swing, with the gyro alone (Eq. 12 and the tilt correction off): the tilt error gained
+    from one stance to the next (the accelerometer's mean direction at the stance against the
+    floor's vertical, deg), beside the horizontal part of the rotation a parabola says the
+    clipped rows lost there. The foot is flat at both stances, so a clipped peak's lost rotation
+    about the pitch axis, mostly horizontal, shows as tilt at the landing."""
+    s = EstimatorSettings()
+    s = s.with_(
+        orientation=replace(s.orientation, gravity_correction=False),
+        zupt=replace(s.zupt, tilt_correction=False),
+    )
+    poses = Estimator(s).run(rec.samples)
+    rot = qmatrix_batch(np.ascontiguousarray(poses.orientation))
+    gyro = rec.samples.gyro_radps
+    t = rec.samples.t_s
+    lost_w = np.einsum("nij,nj->ni", rot, _clip_loss(gyro) * np.r_[np.diff(t), 0.0][:, None])
+    up = np.einsum("nij,nj->ni", rot, rec.samples.accel_mps2)
+    st = poses.stance.astype(np.int64)
+    edges = np.r_[0, np.flatnonzero(np.diff(st)) + 1, len(st)]
+    stances = [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:], strict=True) if st[a]]
+    out = []
+    prev: tuple[int, np.ndarray] | None = None
+    for a, b in stances:
+        f = up[a:b].mean(axis=0)
+        tilt = np.cross(f / np.linalg.norm(f), [0.0, 0.0, 1.0])
+        if prev is not None:
+            gained = tilt - prev[1]
+            lost = lost_w[prev[0] : a].sum(axis=0)
+            n_clipped = int(np.sum(np.any(np.abs(gyro[prev[0] : a]) >= CLIP_RADPS, axis=1)))
+            out.append(
+                {"t_s": float(t[prev[0]]),
+                 "clipped_rows": n_clipped,
+                 "tilt_gained_deg": math.degrees(float(np.linalg.norm(gained[:2]))),
+                 "clip_lost_horizontal_deg": math.degrees(float(np.linalg.norm(lost[:2]))),
+                 "clip_lost_vertical_deg": math.degrees(float(lost[2]))}
+            )  # fmt: skip
+        prev = (b, tilt)
+    return out
+
+
 def legs(rec: Recording) -> dict[str, Any]:
     assert rec.truth is not None and rec.truth.index is not None
     s = EstimatorSettings()
@@ -228,6 +268,7 @@ def main() -> int:
             )
     if recs["SensorConnectData_34"].available():
         report["sc34"] = legs(recs["SensorConnectData_34"].load())
+        report["sc34_swings"] = tilt_gained(recs["SensorConnectData_34"].load())
     if args.json:
         print(json.dumps(report, indent=2))
         return 0
@@ -261,6 +302,19 @@ def main() -> int:
                 f"    {k:32s} {v['out_deg']:+5.2f} / {v['back_first3_deg']:+5.2f}"
                 f" / {v['back_rest_deg']:+5.2f}"
             )
+    if "sc34_swings" in report:
+        print(
+            "  per swing, gyro alone: tilt gained stance to stance against the clipped rows' loss"
+        )
+        for x in report["sc34_swings"]:
+            print(f"    t={x['t_s']:6.2f} s  clipped {x['clipped_rows']:2d}"
+                  f"  tilt gained {x['tilt_gained_deg']:5.2f}"
+                  f"  parabola's loss horizontal {x['clip_lost_horizontal_deg']:5.2f}"
+                  f" vertical {x['clip_lost_vertical_deg']:+5.2f}")  # fmt: skip
+        g = np.array([x["tilt_gained_deg"] for x in report["sc34_swings"]])
+        c = np.array([x["clipped_rows"] > 0 for x in report["sc34_swings"]])
+        print(f"    tilt gained: clipped swings median {np.median(g[c]):.2f} max {g[c].max():.2f};"
+              f" unclipped median {np.median(g[~c]):.2f} max {g[~c].max():.2f} deg")  # fmt: skip
     return 0
 
 
