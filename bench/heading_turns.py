@@ -217,6 +217,9 @@ def legs(rec: Recording) -> dict[str, Any]:
     def slope(rows: np.ndarray) -> float:
         return float(np.polyfit(rows, foot_err[rows], 1)[0])
 
+    def dslope(rows: np.ndarray) -> float:
+        return float(np.polyfit(rows, err[rows], 1)[0])
+
     variants = {
         "default": s,
         "stance gain off (kp_stance 0)": s.with_(orientation=replace(s.orientation, kp_stance=0.0)),
@@ -241,9 +244,11 @@ def legs(rec: Recording) -> dict[str, Any]:
         ],  # fmt: skip
         "out": {"rows": f"{out_rows[0]}-{out_rows[-1]}",
                 "dir_error_mean_deg": round(float(np.mean(err[out_rows])), 2),
+                "dir_error_per_stride_deg": round(dslope(out_rows), 2),
                 "foot_heading_per_stride_deg": round(slope(out_rows), 2), **gait(out_rows)},
         "back": {"rows": f"{back_rows[0]}-{back_rows[-1]}",
                  "dir_error_mean_deg": round(float(np.mean(err[back_rows])), 2),
+                 "dir_error_per_stride_deg": round(dslope(back_rows), 2),
                  "foot_heading_per_stride_deg": round(slope(back_rows), 2), **gait(back_rows)},
         "ablations": ablations,
     }  # fmt: skip
