@@ -148,12 +148,12 @@ class GuidanceSettings:
     and "please stop", "position found" every second helps nobody."""
     uncertain_clear_ratio: float = 0.9
     warning_std_m: float = 1.0
+    """Above this 1-sigma an off-route or wrong-way warning needs the estimate
+    ``confident_sigma`` sigma beyond its threshold (below it, the threshold alone)."""
     start_drift_fraction: float = 0.05
     start_trust_m: float = 15.0
     """Near a known start guidance bounds the 1-sigma by the first pose's plus this fraction of
     the distance walked, over the first ``start_trust_m`` (0: off; see ``_start_std_m``)."""
-    """Above this 1-sigma an off-route or wrong-way warning needs the estimate
-    ``confident_sigma`` sigma beyond its threshold (below it, the threshold alone)."""
     confident_sigma: float = 2.0
     """During an uncertain episode (std at most ``uncertain_std_m``) the walker is still told
     off route or the wrong way, when the estimate is this many sigma beyond those thresholds:
