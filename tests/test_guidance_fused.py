@@ -75,21 +75,21 @@ def _turn_summary(r: GuidanceRun) -> str:
     )  # fmt: skip
 
 
-START = (
-    "at a turn due with the fusion's std above guidance's turn_std_m (0.5 m) the walker is told "
-    "'position uncertain' instead: its std passes 0.5 m within seconds of every start, before "
-    "its first 8 m match window, though the along-route error there is 0.2-0.55 m on R1's "
-    "first turn (the diagnosis in the suite's JSON)"
+STOPPED = (
+    "each miss is 'stopped': at a turn or the arrival due, the fusion's std above guidance's "
+    "tolerance (turn_std_m 0.5 m, arrival_std_m 1 m) with the estimate flagged, so the walker is "
+    "told 'position uncertain' instead, though its along-route error there is 0.02-0.27 m "
+    "(the diagnosis in the suite's JSON)"
 )
 BARS_XFAIL = {
-    # Figures of `lodestone evaluate --suite guidance --json` at 4babde7 (docs/guidance.md has the
-    # per-turn diagnosis): almost every miss is "stopped" (the fused std above guidance's 0.5 m
-    # turn tolerance at the turn although the real error is smaller).
-    "R1": f"fused: 9 of 16 turns guided within the bars, no walk meets every bar; most misses "
-    f"told 'position uncertain' instead ({START})",
-    "R2": "fused: 20 of 24 turns guided within the bars, 2 of 4 walks meet every bar",
-    "R3": "fused: 7 of 12 turns guided within the bars, 2 of 4 walks meet every bar; R3-t1 cane "
-    "loses the map and is told 'position uncertain' throughout",
+    # Figures of `lodestone evaluate --suite guidance --json` at 0c6f5a0 (docs/guidance.md has the
+    # per-turn diagnosis); no miss is guidance's own (turn dropped, said late or far).
+    "R1": f"fused: 13 of 16 turns guided within the bars, 1 of 4 walks meets every bar; arrival "
+    f"told 'position uncertain' instead on 2 ({STOPPED})",
+    "R2": f"fused: 23 of 24 turns guided within the bars, 3 of 4 walks meet every bar; the miss "
+    f"and an arrival told 'position uncertain' instead are R2-t1 cane's ({STOPPED})",
+    "R3": f"fused: 11 of 12 turns guided within the bars, 3 of 4 walks meet every bar; the miss "
+    f"and an arrival told 'position uncertain' instead are R3-t1 cane's ({STOPPED})",
 }
 
 
