@@ -173,6 +173,32 @@ def tilt_gained(rec: Recording) -> list[dict[str, float]]:
     return out
 
 
+CLIP_SCALES = (0.0, 1.0, 3.0, 5.0, 10.0)
+
+
+def clip_scaled(rec: Recording) -> list[dict[str, float]]:
+    """The gyro with f times the parabola's loss added back on the clipped rows, per f: the mean
+    tilt the clipped swings gain with the gyro alone (the samples' own verdict: a restoration
+    nearer the truth leaves less tilt at the landings) and the final error, % of distance."""
+    assert rec.truth is not None and rec.truth.index is not None
+    lost = _clip_loss(rec.samples.gyro_radps)
+    out = []
+    for f in CLIP_SCALES:
+        samples = replace(rec.samples, gyro_radps=rec.samples.gyro_radps + f * lost)
+        restored = replace(rec, samples=samples)
+        swings = tilt_gained(restored)
+        tilt = [x["tilt_gained_deg"] for x in swings if x["clipped_rows"] > 0]
+        poses = Estimator(EstimatorSettings()).run(samples)
+        te = errors_against_footfalls(
+            poses.position_m[rec.truth.index, :2], rec.truth.position_m[:, :2]
+        )
+        out.append(
+            {"scale": f, "clipped_swings_tilt_deg": float(np.mean(tilt)),
+             "final_pct": 100.0 * te.final_error_m / te.distance_m}
+        )  # fmt: skip
+    return out
+
+
 def legs(rec: Recording) -> dict[str, Any]:
     assert rec.truth is not None and rec.truth.index is not None
     s = EstimatorSettings()
@@ -274,6 +300,11 @@ def main() -> int:
     if recs["SensorConnectData_34"].available():
         report["sc34"] = legs(recs["SensorConnectData_34"].load())
         report["sc34_swings"] = tilt_gained(recs["SensorConnectData_34"].load())
+    report["clip_scaled"] = {
+        name: clip_scaled(recs[name].load())
+        for name in ("SensorConnectData_34", "SensorConnectData_35")
+        if recs[name].available()
+    }
     if args.json:
         print(json.dumps(report, indent=2))
         return 0
@@ -320,6 +351,11 @@ def main() -> int:
         c = np.array([x["clipped_rows"] > 0 for x in report["sc34_swings"]])
         print(f"    tilt gained: clipped swings median {np.median(g[c]):.2f} max {g[c].max():.2f};"
               f" unclipped median {np.median(g[~c]):.2f} max {g[~c].max():.2f} deg")  # fmt: skip
+    print("\nthe parabola's loss scaled by f: clipped swings' mean tilt gained (gyro alone), final")
+    for name, rows in report["clip_scaled"].items():
+        print(f"  {name:22s} " + "  ".join(
+            f"f={x['scale']:g}: {x['clipped_swings_tilt_deg']:.2f}° {x['final_pct']:.2f} %"
+            for x in rows))  # fmt: skip
     return 0
 
 
