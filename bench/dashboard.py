@@ -18,7 +18,10 @@ web/caregiver.py), matched to that walker's poses as the device received them (t
 ``published_unix_s``); lag = (newest pose published by then) − (the pose shown), per walker line
 on the page, so 0 when the page shows the newest. Lines without a pose yet, after the first
 ``--settle`` seconds, count as *missing*. CPU: the server process's and the whole machine's
-busy time, from /proc, over the streaming wall time (100 % = one core). A protocol-level reader
+busy time, and each browser's (its chromium processes summed; its GPU process, where
+SwiftShader renders and composites, and its renderer apart), from /proc, over the streaming
+wall time (100 % = one core; on a starved machine a browser uses what it is given, so also its
+WebGL frames drawn per second and its GPU process's CPU ms per frame). A protocol-level reader
 (no browser) of the first caregiver's view gives the server's and relay's share of the lag.
 """
 
@@ -59,6 +62,26 @@ CHROMIUM_ARGS = ["--headless=new", "--no-sandbox", "--enable-unsafe-swiftshader"
                  "--use-angle=swiftshader", "--disable-background-networking",
                  "--disable-component-update", "--disable-sync", "--no-first-run"]  # fmt: skip
 PASSWORD = "bench-dashboard-pw"
+# Counts the tasks in which a page drew with WebGL (a three.js render is one: the animation
+# frame's callbacks), added before the page's own scripts.
+COUNT_FRAMES = """(() => {
+  window.__frames = 0;
+  var marked = false;
+  function mark() {
+    if (marked) return;
+    marked = true; window.__frames += 1;
+    setTimeout(function () { marked = false; }, 0);
+  }
+  [window.WebGLRenderingContext, window.WebGL2RenderingContext].forEach(function (C) {
+    if (!C) return;
+    ['drawArrays', 'drawElements', 'drawArraysInstanced', 'drawElementsInstanced']
+      .forEach(function (n) {
+        var f = C.prototype[n];
+        if (!f) return;
+        C.prototype[n] = function () { mark(); return f.apply(this, arguments); };
+      });
+  });
+})();"""
 UPDATED = re.compile(r"\*?\*?(Walker \d+)\*?\*? — .*?· updated (\d\d):(\d\d):(\d\d)\.(\d)")
 
 
@@ -96,18 +119,52 @@ def _prepare(db_url: str, data_dir: Path, walkers: int, browsers: int) -> dict[s
     return out
 
 
-def _chromium_cpu() -> dict[int, float]:
-    """User + system CPU s of each chromium process started (through playwright) by this one."""
-    out = {}
+def _chromium_procs() -> dict[int, tuple[int, str, float]]:
+    """Each chromium process started (through playwright) by this one: pid -> (its browser's
+    main process, its kind, user + system CPU s of that process alone). The kind is its
+    ``--type`` (renderer, gpu-process, utility, zygote) or "browser" for the main process."""
     me = os.getpid()
+    procs: dict[int, tuple[int, str, float]] = {}
+    parent: dict[int, int] = {}
     for d in Path("/proc").iterdir():
         if not d.name.isdigit():
             continue
+        pid = int(d.name)
         try:
-            if "chrom" in (d / "comm").read_text() and _descends_from(int(d.name), me):
-                out[int(d.name)] = _cpu_s(int(d.name))
+            if "chrom" not in (d / "comm").read_text() or not _descends_from(pid, me):
+                continue
+            stat = (d / "stat").read_text().rsplit(")", 1)[1].split()
+            # (a child process rewrites its argv as one space-separated string)
+            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").split()
         except OSError:
             continue
+        kind = next((a.decode().split("=", 1)[1] for a in cmd if a.startswith(b"--type=")),
+                    "browser")  # fmt: skip
+        parent[pid] = int(stat[1])
+        procs[pid] = (pid, kind, sum(int(f) for f in stat[11:13]) / os.sysconf("SC_CLK_TCK"))
+    for pid, (_, kind, cpu) in list(procs.items()):
+        top = pid
+        while parent.get(top) in procs:  # up to the chromium whose parent is not one
+            top = parent[top]
+        procs[pid] = (top, kind, cpu)
+    return procs
+
+
+def _browser_cpu(before: dict[int, tuple[int, str, float]],
+                 after: dict[int, tuple[int, str, float]],
+                 mains: list[int]) -> list[dict[str, float]]:  # fmt: skip
+    """CPU s each browser (by its main process, in ``mains``' order) used between two
+    :func:`_chromium_procs` readings, in total and by process kind (a process that started
+    in between counts from 0; one that ended in between is not counted)."""
+    out: list[dict[str, float]] = [{"total": 0.0} for _ in mains]
+    index = {m: k for k, m in enumerate(mains)}
+    for pid, (top, kind, cpu) in after.items():
+        k = index.get(top)
+        if k is None:
+            continue
+        used = cpu - (before[pid][2] if pid in before else 0.0)
+        out[k]["total"] += used
+        out[k][kind] = out[k].get(kind, 0.0) + used
     return out
 
 
@@ -281,22 +338,29 @@ def run_bench(walkers: int, browsers: int, seconds: float, settle_s: float = 8.0
                 results.extend(asyncio.run(go()))
 
             with sync_playwright() as pw:
-                pages = []
+                pages, mains = [], []
                 for k, user in enumerate(world["carers"]):
+                    known = set(_chromium_procs())
                     b = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+                    mains += [top for pid, (top, _, _) in _chromium_procs().items()
+                              if pid == top and pid not in known][:1]  # fmt: skip
                     page = b.new_context(viewport={"width": 1600, "height": 900}).new_page()
+                    page.add_init_script(COUNT_FRAMES)
+                    _share_priority(_chromium_procs())  # (else, on a busy machine, logging in
+                    # took minutes: the browsers at the default priority, the rest raised)
                     _login(page, base, user, world["names"][k])
                     pages.append(page)
                 print(f"streaming: server pid {proc.pid}, {walkers} walkers, {browsers} browsers",
                       file=sys.stderr, flush=True)  # fmt: skip
-                _share_priority(_chromium_cpu())
+                _share_priority(_chromium_procs())
                 raw: list[tuple[float, str, float]] = []
                 stop_raw = threading.Event()
                 reader = threading.Thread(target=_raw_reader, daemon=True, args=(
                     f"ws://127.0.0.1:{port}/dashboard", _token(base, world["carers"][0]),
                     stop_raw, raw))  # fmt: skip
                 reader.start()
-                cpu0, mcpu0 = _cpu_s(proc.pid), _machine_busy_s()
+                cpu0, mcpu0, bcpu0 = _cpu_s(proc.pid), _machine_busy_s(), _chromium_procs()
+                frames0 = [int(page.evaluate("window.__frames")) for page in pages]
                 t0 = time.monotonic()
                 streamer = threading.Thread(target=stream, daemon=True)
                 streamer.start()
@@ -316,23 +380,46 @@ def run_bench(walkers: int, browsers: int, seconds: float, settle_s: float = 8.0
                         seen = {m.group(1): m for m in UPDATED.finditer(text)}
                         for name in world["names"][k::browsers]:
                             m = seen.get(name)
-                            shown = None if m is None else _shown_unix_s(
-                                m.group(2), m.group(3), m.group(4), m.group(5), float(now_s))
+                            shown = (
+                                None
+                                if m is None
+                                else _shown_unix_s(
+                                    m.group(2), m.group(3), m.group(4), m.group(5), float(now_s)
+                                )
+                            )
                             reads[k].append((float(now_s), name, shown))
                 wall = time.monotonic() - t0
+                frames = [int(page.evaluate("window.__frames")) - f0
+                          for page, f0 in zip(pages, frames0, strict=True)]  # fmt: skip
                 stop_raw.set()
                 ticks = [r[0] for r in reads[0][:: max(1, len(world["names"][0::browsers]))]]
                 cpu = _cpu_s(proc.pid) - cpu0
                 mcpu = _machine_busy_s() - mcpu0
+                bcpu = _browser_cpu(bcpu0, _chromium_procs(), mains)
                 streamer.join(60)
+                # the canvas's drawing-buffer pixels per CSS pixel at the end (viser lowers it
+                # from devicePixelRatio while frames come slowly)
+                canvas_px = [page.evaluate("() => { const c = Array.from(document.querySelectorAll("
+                                           "'canvas')).find(c => c.width > 0);"
+                                           " return c ? c.width / c.clientWidth : null; }")
+                             for page in pages]  # fmt: skip
         finally:
             proc.terminate()
             proc.wait(30)
         stored = _stored_samples(db_url) - warm
     per_browser = []
     for k, rs in enumerate(reads):
+        # CPU % of the streaming wall time (100 % = one core), the browser's processes summed,
+        # and by kind (the GPU process is where SwiftShader renders WebGL on the CPU)
+        cpu_pct = ({kind: round(100.0 * v / wall, 1) for kind, v in bcpu[k].items()}
+                   if k < len(bcpu) and len(mains) == len(pages) else {})  # fmt: skip
         per_browser.append({"caregiver": world["carers"][k], "follows": world["names"][k],
-                            **_lag_stats(rs, published)})  # fmt: skip
+                            **_lag_stats(rs, published), "cpu_percent": cpu_pct,
+                            "canvas_px_per_css_px": canvas_px[k],
+                            "frames_per_s": round(frames[k] / wall, 1),
+                            "gpu_cpu_ms_per_frame": round(1000.0 * bcpu[k].get("gpu-process", 0.0)
+                                                          / max(frames[k], 1), 1)
+                            if k < len(bcpu) else None})  # fmt: skip
     # The protocol-level reader, sampled at the first browser's read times: the last window
     # that had arrived by then, per walker of caregiver 0.
     raw_reads = []
@@ -398,12 +485,20 @@ def report_lines(r: dict[str, Any]) -> list[str]:
         f"{r.get('machine_busy_percent', '?')} % of {os.cpu_count()} cores' worth "
         f"(100 % each); reading a page's text took {r['page_read_ms_p50']} ms (median)",
         " browser    follows      reads  missing  p50 lag s  p95 lag s  max lag s  "
-        f"bar (<= {BAR_LAG_S:g} s)",
+        f"bar (<= {BAR_LAG_S:g} s)  CPU % (gpu, renderer)",
     ]
     for b in [*r["per_browser"], r["relay"]]:
+        c = b.get("cpu_percent") or {}
+        cpu = (f"  {c['total']:>5.1f} ({c.get('gpu-process', 0.0):.1f}, "
+               f"{c.get('renderer', 0.0):.1f})" if c else "")  # fmt: skip
+        if b.get("frames_per_s") is not None:
+            cpu += (f"  {b['frames_per_s']:.1f} frames/s, GPU process "
+                    f"{b['gpu_cpu_ms_per_frame']} ms each")  # fmt: skip
+        if b.get("canvas_px_per_css_px"):
+            cpu += f"  canvas {b['canvas_px_per_css_px']:.2f} px/CSS px"
         lines.append(f" {b['caregiver']:<10} {b['follows']:<11} {b['reads']:>6} {b['missing']:>8} "
                      f"{b['p50_lag_s']:>10.2f} {b['p95_lag_s']:>10.2f} {b['max_lag_s']:>10.2f}  "
-                     f"{'holds' if _browser_ok(b) else 'FAILS'}")  # fmt: skip
+                     f"{'holds' if _browser_ok(b) else 'FAILS':<13}{cpu}")  # fmt: skip
     return lines
 
 
@@ -441,14 +536,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--walkers", type=int, default=20)
     ap.add_argument("--browsers", type=int, default=5)
     ap.add_argument("--seconds", type=float, default=40.0, help="device seconds streamed")
-    ap.add_argument("--settle", type=float, default=8.0,
-                    help="seconds after the streams start before the pages are read")
-    ap.add_argument("--frame-hz", default="",
-                    help="the dashboard's frame rates to compare, comma-separated (runs one "
-                         "after the other; default: the server's own)")
-    ap.add_argument("--trail-step-m", default="",
-                    help="the dashboard's trail spacing per run, comma-separated, paired with "
-                         "--frame-hz (default: the server's own)")
+    ap.add_argument(
+        "--settle",
+        type=float,
+        default=8.0,
+        help="seconds after the streams start before the pages are read",
+    )
+    ap.add_argument(
+        "--frame-hz",
+        default="",
+        help="the dashboard's frame rates to compare, comma-separated (runs one "
+        "after the other; default: the server's own)",
+    )
+    ap.add_argument(
+        "--trail-step-m",
+        default="",
+        help="the dashboard's trail spacing per run, comma-separated, paired with "
+        "--frame-hz (default: the server's own)",
+    )
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--write-docs", type=Path, default=None)
     args = ap.parse_args(argv)
