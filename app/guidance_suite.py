@@ -304,10 +304,30 @@ def guide(
 
 
 def _path_turn_sign(true_xy: np.ndarray, k: int, turn_xy: np.ndarray) -> float:
-    """Signed turn of the true path where it passes ``turn_xy`` nearest row ``k``: the path
-    1.5 m either side of that point (not a fixed time: a slow walker lingers)."""
+    """Signed turn of the true path where it passes ``turn_xy`` next after row ``k``: the path
+    1.5 m either side of that point (not a fixed time: a slow walker lingers). A pass is a run
+    of rows within 3 m of the point; the one judged is the first that has not ended 2 s before
+    ``k`` (a message is about the turn ahead, or just passed by a late estimate): a walker who
+    comes back through the same junction later (a turn back) passes it again, turning another
+    way. NaN when the true walker does not pass it again (the walk ends first)."""
     lo, hi = max(0, k - 600), min(len(true_xy), k + 600)
-    kk = lo + int(np.argmin(np.linalg.norm(true_xy[lo:hi] - turn_xy, axis=1)))
+    d = np.linalg.norm(true_xy[lo:hi] - turn_xy, axis=1)
+    near = d < 3.0
+    kk = -1
+    j = 0
+    while j < d.size:
+        if not near[j]:
+            j += 1
+            continue
+        e = j
+        while e + 1 < d.size and near[e + 1]:
+            e += 1
+        if lo + e >= k - round(2.0 * GUIDANCE_HZ):
+            kk = lo + j + int(np.argmin(d[j : e + 1]))
+            break
+        j = e + 1
+    if kk < 0:
+        return math.nan
     gap = np.linalg.norm(true_xy - true_xy[kk], axis=1)
     near = gap < 1.5
     j0 = int(np.flatnonzero(~near[:kk])[-1]) if np.any(~near[:kk]) else 0
@@ -390,6 +410,8 @@ def measure(
         said = [(m, k) for m, k in msgs if turn_of(m) == i and m.direction]
         for m, k in said:
             sign = _path_turn_sign(true, k, fxy)
+            if not math.isfinite(sign):
+                continue  # the true walker never reaches it: nothing to judge the way by
             want = "left" if sign > 0 else "right"
             if m.direction is None or want not in m.direction:
                 ok = False

@@ -44,3 +44,23 @@ def test_turns_after_a_reroute_are_measured_against_the_planned_turns() -> None:
         (t.index, t.announce_m, t.turn_m, t.turn_messages, t.missed) for t in after
     ]
     assert not stepped.wrong and stepped.arrival_ok
+
+
+def test_a_turn_is_judged_on_the_pass_nearest_in_time() -> None:
+    """A walker turns left at a corner, walks on 10 m, comes back and turns right at the same
+    corner (a turn back), passing it closer the second time: a "turn left" said at the first
+    pass is judged on the first pass's turn, not the second's; one said once the walker has
+    left the corner for good is not judged (nothing the walker does there says which way is
+    right)."""
+    from app.guidance_suite import _path_turn_sign
+
+    south = np.column_stack([np.full(100, 10.2), np.linspace(50.0, 40.2, 100)])
+    east = np.column_stack([np.linspace(10.2, 20.0, 100), np.full(100, 40.2)])
+    west = np.column_stack([np.linspace(20.0, 10.0, 100), np.full(100, 40.0)])
+    north = np.column_stack([np.full(100, 10.0), np.linspace(40.0, 50.0, 100)])
+    path = np.concatenate([south, east, west, north])  # 10 Hz rows: 40 s
+    corner = np.array([10.0, 40.0])
+    assert _path_turn_sign(path, 95, corner) > 0  # left, at the first pass
+    assert _path_turn_sign(path, 300, corner) < 0  # right, at the second
+    # Said once the walker has gone on north (the walk ends there): no pass left to judge by.
+    assert np.isnan(_path_turn_sign(path, 399, corner))
