@@ -131,7 +131,16 @@ class FusionSettings:
         )
     )
     """Q_dd 0.05 m²/s: the prototype IMU's measured drift on the sim walks (metres per 100 s)
-    outgrows the position filter's own default of 0.01 m²/s."""
+    outgrows the position filter's own default of 0.01 m²/s. Still by time, not by the distance
+    walked (estimator/position.py has the distance terms, off here): on the tuning seeds 7000+
+    (suite_walks(seeds="tuning"), R1-R3 x 4 and the scenarios) q_s 0.06 m²/m, σ_ψ 0.08 rad,
+    σ_k 0.04, bias 0.03 m/s and 3e-4 (m/s)²/m with no time terms had the fused error over the
+    std at RMS 1.00 (0.96 with this), 20 % of the footfalls flagged (23 %), 50/52 turns guided
+    (48/52), but 4.1 % of the footfalls over 0.5 m off unflagged (3.5 %) and one more wrong
+    message: the cane walker R3-t1 ends up to 7 m behind with the std under 0.5 m, the velocity bias
+    learnt up to 0.6 m/s (its own sigma 0.05) running the estimate off once the matches stop,
+    which time-based Q_dd flags within seconds. q_s is large because consecutive matches share
+    most of their 8 m window and the survey's placement error: R takes them as independent."""
     mts_baseline_m: float = 0.01
     """w of the MTS (thesis 3.1: 10 mm)."""
     mts_attitude: MtsAttitude = "walking"
@@ -514,6 +523,7 @@ class FusedEstimator:
         a["xy0"] = self._xy0
         if self.filter is not None:
             a["filter_x"], a["filter_C"] = self.filter.x, self.filter.C
+            a["filter_walked"] = self.filter.walked_m
         a["mts_t"] = np.array(self._mts_t, dtype=np.float64)
         a["mts_v"] = _stack(list(self._mts_v), (4, 3))
         a["mts_h"] = _stack(list(self._mts_h), (6,))
@@ -601,6 +611,8 @@ class FusedEstimator:
             obj.filter = PositionFilter(PositionFilterSettings(**meta["filter"]))
             obj.filter.x = z["filter_x"].copy()
             obj.filter.C = z["filter_C"].copy()
+            if "filter_walked" in z.files:  # (a snapshot from before: none walked since a fix)
+                obj.filter.walked_m = z["filter_walked"].copy()
         obj._mts_t = deque(float(t) for t in z["mts_t"])
         obj._mts_v = deque(v.copy() for v in z["mts_v"])
         if "mts_h" in z.files:

@@ -13,7 +13,30 @@ has the same variance on each axis (``update``). A measurement known better alon
 than across it (a map match: well placed along the route, hardly across the corridor;
 ``update_general`` with a full R) couples the axes, so the covariance is kept whole: ``C``
 (2·axes square, state order d_x, ḋ_x^b, d_y, ḋ_y^b[, d_z, ḋ_z^b]); ``P`` gives its per-axis
-(axes, 2, 2) blocks. Q grows with Δt (white-noise rates in the settings).
+(axes, 2, 2) blocks.
+
+Process noise Q (Table 2 / Fig. 14 leave it open). A ZUPT foot IMU's position error grows with
+the distance walked, not with time: its heading error turns every stride by the same small
+angle and its scale error lengthens each by the same share, and standing still (stance, the
+ZUPT velocity exactly zero) it does not grow at all. So Q has, per step with the ZUPT
+displacement δ = u Δt (Δs = |δ| walked) and w the displacement walked since the last
+measurement update (:attr:`PositionFilter.walked_m`),
+
+    Q_dd = (q_t Δt + q_s Δs) I + V(w + δ) − V(w),   V(w) = σ_ψ² (J w)(J w)ᵀ + σ_k² w wᵀ
+    Q_bb = (q_bt Δt + q_bs Δs) I
+
+(J: a quarter turn about z, on x, y). q_s is a random walk per metre; V is the error of a
+heading error σ_ψ (rad, across the walked displacement) and a scale error σ_k (along it) held
+since the last fix: it grows with the distance² (the V(w) terms telescope, so what is added
+since the fix is V(w) whatever the path; walking back towards the fix shrinks it, as a
+constant heading error's displacement does) and restarts at each update (the fix is taken to
+absorb what the heading error had done; its own error is R's). The time terms q_t, q_bt are
+floors; the defaults are the time-based filter's (the distance terms 0), which a snapshot from
+before these settings restores to (FusionSettings.position says what the distance terms did).
+
+Likewise the velocity bias is a bias of the ZUPT velocity, which is exactly zero at stance:
+A's −Δt (Table 2) acts only on a step that moves (Δs > 0): a walker standing still keeps the
+position (a learnt bias no longer walks it off), and with the time terms 0 its variance too.
 """
 
 from __future__ import annotations
@@ -32,11 +55,20 @@ class PositionFilterSettings:
     axes: int = 2
     """2 (x, y on the floor) or 3 (with z)."""
     position_noise_m2ps: float = 0.01
-    """Q_dd rate: variance added to the displacement per second, m²/s."""
+    """q_t: variance added to the displacement per second, m²/s."""
     bias_noise_m2ps3: float = 1e-4
-    """Q_bb rate: variance added to the velocity bias per second, (m/s)²/s."""
+    """q_bt: variance added to the velocity bias per second, (m/s)²/s."""
     initial_position_std_m: float = 1.0
     initial_bias_std_mps: float = 0.05
+    position_noise_m2pm: float = 0.0
+    """q_s: variance added to the displacement per metre walked (|u| Δt), m²/m per axis."""
+    heading_error_std_rad: float = 0.0
+    """σ_ψ: the walked displacement's heading error, rad: a variance (σ_ψ |w|)² across the
+    displacement w walked since the last update."""
+    scale_error_std: float = 0.0
+    """σ_k: the walked displacement's relative length error: a variance (σ_k |w|)² along w."""
+    bias_noise_m2ps2pm: float = 0.0
+    """q_bs: variance added to the velocity bias per metre walked, (m/s)²/m per axis."""
 
 
 class PositionFilter:
@@ -56,6 +88,9 @@ class PositionFilter:
             [self.settings.initial_position_std_m**2, self.settings.initial_bias_std_mps**2]
         )
         self.C = np.kron(np.eye(n), p0)
+        self.walked_m = np.zeros(n)
+        """w: the ZUPT displacement (Σ u Δt) since the last measurement update, m (the heading
+        and scale error terms of Q grow with it)."""
 
     @property
     def P(self) -> FloatArray:  # noqa: N802 (the Kalman filter's P)
@@ -96,17 +131,38 @@ class PositionFilter:
         return float(np.sqrt(self.P[0, 0, 0] + self.P[1, 0, 0]))
 
     def predict(self, velocity_mps: FloatArray, dt_s: float) -> None:
-        """Time update with the ZUPT velocity u (axes,) m/s over Δt s (Table 2, Fig. 14)."""
+        """Time update with the ZUPT velocity u (axes,) m/s over Δt s (Table 2, Fig. 14; Q as in
+        the module docstring)."""
         if dt_s < 0.0:
             raise ValueError(f"dt_s must not be negative, got {dt_s}")
-        u = np.asarray(velocity_mps, dtype=np.float64)[: self.settings.axes]
-        A = np.array([[1.0, -dt_s], [0.0, 1.0]])  # Table 2: A
-        self.x[:, 0] = self.x[:, 0] - dt_s * self.x[:, 1] + dt_s * u  # x⁻ = A x + B u
-        Q = np.diag([self.settings.position_noise_m2ps * dt_s,
-                     self.settings.bias_noise_m2ps3 * dt_s])  # fmt: skip
-        n = self.settings.axes
+        st = self.settings
+        u = np.asarray(velocity_mps, dtype=np.float64)[: st.axes]
+        step = dt_s * u  # B u: the ZUPT displacement of this step
+        ds = float(np.sqrt(np.sum(step * step)))  # distance walked in it, m
+        dt_b = dt_s if ds > 0.0 else 0.0  # the bias acts while the foot moves (u = 0 at stance)
+        A = np.array([[1.0, -dt_b], [0.0, 1.0]])  # Table 2: A
+        self.x[:, 0] = self.x[:, 0] - dt_b * self.x[:, 1] + step  # x⁻ = A x + B u
+        q_d = st.position_noise_m2ps * dt_s + st.position_noise_m2pm * ds
+        q_b = st.bias_noise_m2ps3 * dt_s + st.bias_noise_m2ps2pm * ds
+        n = st.axes
+        w1 = self.walked_m + step
+        Q = np.kron(np.eye(n), np.diag([q_d, q_b]))
+        idx = 2 * np.arange(n)
+        Q[np.ix_(idx, idx)] += self._walked_covariance(w1) - self._walked_covariance(self.walked_m)
+        self.walked_m = w1
         F = np.kron(np.eye(n), A)
-        self.C = F @ self.C @ F.T + np.kron(np.eye(n), Q)  # P⁻ = A P Aᵀ + Q
+        self.C = F @ self.C @ F.T + Q  # P⁻ = A P Aᵀ + Q
+
+    def _walked_covariance(self, w: FloatArray) -> FloatArray:
+        """V(w) = σ_ψ² (J w)(J w)ᵀ + σ_k² w wᵀ (axes, axes), m²: the heading and scale errors'
+        displacement error after walking w since the last update."""
+        st = self.settings
+        lat = np.zeros_like(w)
+        lat[0], lat[1] = -w[1], w[0]  # J w: a quarter turn about z
+        out: FloatArray = st.heading_error_std_rad**2 * np.outer(lat, lat) + (
+            st.scale_error_std**2 * np.outer(w, w)
+        )
+        return out
 
     def predict_track(
         self, t_s: FloatArray, track_m: FloatArray, t0_s: float, track0_m: FloatArray,
@@ -132,8 +188,13 @@ class PositionFilter:
         std = np.empty(t.shape[0])
         if not (self.x.flags.c_contiguous and self.C.flags.c_contiguous):
             self.x, self.C = np.ascontiguousarray(self.x), np.ascontiguousarray(self.C)
-        last = _predict_track(self.x, self.C, t, tr, float(t0_s), tr0, rot,
-                              self.settings.position_noise_m2ps, self.settings.bias_noise_m2ps3,
+        if not self.walked_m.flags.c_contiguous or self.walked_m.dtype != np.float64:
+            self.walked_m = np.ascontiguousarray(self.walked_m, dtype=np.float64)
+        st = self.settings
+        noise = np.array([st.position_noise_m2ps, st.position_noise_m2pm, st.bias_noise_m2ps3,
+                          st.bias_noise_m2ps2pm, st.heading_error_std_rad**2,
+                          st.scale_error_std**2])  # fmt: skip
+        last = _predict_track(self.x, self.C, self.walked_m, t, tr, float(t0_s), tr0, rot, noise,
                               pos, std)  # fmt: skip
         return pos, std, last
 
@@ -171,6 +232,7 @@ class PositionFilter:
         IKH = np.eye(2 * n) - K @ H
         self.C = IKH @ self.C @ IKH.T + K @ Rm @ K.T  # P = (I − K H) P⁻ (Joseph form)
         self.C = 0.5 * (self.C + self.C.T)  # keep it symmetric to rounding
+        self.walked_m = np.zeros(n)  # Q's heading and scale terms restart at the fix
         out: FloatArray = y
         return out
 
@@ -179,42 +241,70 @@ class PositionFilter:
 def _predict_track(
     x: FloatArray,
     C: FloatArray,
+    walked: FloatArray,
     t_s: FloatArray,
     track: FloatArray,
     t_prev: float,
     track0: FloatArray,
     rot: FloatArray,
-    q_d: float,
-    q_b: float,
+    noise: FloatArray,
     pos_out: FloatArray,
     std_out: FloatArray,
 ) -> int:
-    """:meth:`PositionFilter.predict_track`'s loop; x (axes, 2) and C (2 axes)² in place."""
+    """:meth:`PositionFilter.predict_track`'s loop; x (axes, 2), C (2 axes)² and walked (axes,)
+    in place. ``noise``: q_t, q_s, q_bt, q_bs, σ_ψ², σ_k² (the module docstring's Q)."""
     n = x.shape[0]
+    q_t, q_s, q_bt, q_bs, v_psi, v_k = noise[0], noise[1], noise[2], noise[3], noise[4], noise[5]
     prev = track0.copy()
     d = np.empty(n)
+    step = np.empty(n)
+    w1 = np.empty(n)
     last = -1
     for j in range(t_s.shape[0]):
         dt = t_s[j] - t_prev
         if dt > 0.0:
             for a in range(n):
                 d[a] = track[j, a] - prev[a]
+            ss = 0.0
             for a in range(n):
                 r = rot[a, 0] * d[0]
                 for b in range(1, n):
                     r += rot[a, b] * d[b]
                 u = r / dt  # Eq. 13b: the ZUPT displacement per Δt
-                x[a, 0] = x[a, 0] - dt * x[a, 1] + dt * u  # x⁻ = A x + B u (Table 2)
+                step[a] = dt * u  # B u
+                ss += step[a] * step[a]
+            ds = math.sqrt(ss)  # distance walked in the step, m
+            dt_b = dt if ds > 0.0 else 0.0  # the bias acts while the foot moves
+            for a in range(n):
+                x[a, 0] = x[a, 0] - dt_b * x[a, 1] + step[a]  # x⁻ = A x + B u (Table 2)
             # P⁻ = A P Aᵀ + Q per 2×2 block: A = [[1, −Δt], [0, 1]] on the rows, then the columns.
             for i in range(0, 2 * n, 2):
                 for k in range(2 * n):
-                    C[i, k] = C[i, k] - dt * C[i + 1, k]
+                    C[i, k] = C[i, k] - dt_b * C[i + 1, k]
             for k in range(0, 2 * n, 2):
                 for i in range(2 * n):
-                    C[i, k] = C[i, k] - dt * C[i, k + 1]
-            for i in range(0, 2 * n, 2):
-                C[i, i] += q_d * dt  # Q = diag(Q_dd Δt, Q_bb Δt)
-                C[i + 1, i + 1] += q_b * dt
+                    C[i, k] = C[i, k] - dt_b * C[i, k + 1]
+            q_d = q_t * dt + q_s * ds
+            q_b = q_bt * dt + q_bs * ds
+            for a in range(n):
+                w1[a] = walked[a] + step[a]
+            # Q's walked term V(w + δ) − V(w), V(w) = σ_ψ² (J w)(J w)ᵀ + σ_k² w wᵀ, as predict()
+            # forms it (each V whole, then the difference), so both round alike.
+            for a in range(n):
+                la1 = -w1[1] if a == 0 else (w1[0] if a == 1 else 0.0)
+                la0 = -walked[1] if a == 0 else (walked[0] if a == 1 else 0.0)
+                for b in range(n):
+                    lb1 = -w1[1] if b == 0 else (w1[0] if b == 1 else 0.0)
+                    lb0 = -walked[1] if b == 0 else (walked[0] if b == 1 else 0.0)
+                    v1 = v_psi * (la1 * lb1) + v_k * (w1[a] * w1[b])
+                    v0 = v_psi * (la0 * lb0) + v_k * (walked[a] * walked[b])
+                    q = v1 - v0
+                    if a == b:
+                        q = q_d + q
+                    C[2 * a, 2 * b] += q
+            for a in range(n):
+                C[2 * a + 1, 2 * a + 1] += q_b
+                walked[a] = w1[a]
             t_prev = t_s[j]
             for a in range(n):
                 prev[a] = track[j, a]

@@ -36,9 +36,15 @@ def test_predict_track_equals_predict_row_by_row(seed: int, n: int, coupled: boo
                                                  repeat_t: bool) -> None:  # fmt: skip
     rng = np.random.default_rng(seed)
     s = PositionFilterSettings(position_noise_m2ps=float(rng.uniform(0, 0.1)),
-                               bias_noise_m2ps3=float(rng.uniform(0, 1e-3)))  # fmt: skip
+                               bias_noise_m2ps3=float(rng.uniform(0, 1e-3)),
+                               position_noise_m2pm=float(rng.uniform(0, 0.05)),
+                               bias_noise_m2ps2pm=float(rng.uniform(0, 1e-3)),
+                               heading_error_std_rad=float(rng.uniform(0, 0.2)),
+                               scale_error_std=float(rng.uniform(0, 0.1)))  # fmt: skip
     a, b = PositionFilter(s, rng.normal(size=2)), PositionFilter(s, rng.normal(size=2))
     b.x = a.x.copy()
+    a.walked_m = rng.normal(size=2)  # walked since a fix before this track (Q's V(w) term)
+    b.walked_m = a.walked_m.copy()
     if coupled:  # an anisotropic match couples the axes (the covariance is kept whole)
         R = np.array([[0.04, 0.03], [0.03, 0.09]])
         z = rng.normal(size=2)
@@ -49,6 +55,8 @@ def test_predict_track_equals_predict_row_by_row(seed: int, n: int, coupled: boo
     if repeat_t and n > 2:
         t[n // 2] = t[n // 2 - 1]  # a repeated time stamp is held, as the loop held it
     xy = np.cumsum(rng.normal(scale=0.01, size=(n, 2)), axis=0)
+    if n > 3:  # a stance: rows that do not move (the bias does not act on them)
+        xy[n // 3 : n // 3 + 2] = xy[n // 3 - 1]
     ang, k = float(rng.uniform(-math.pi, math.pi)), float(rng.uniform(0.9, 1.1))
     rot = k * np.array([[math.cos(ang), -math.sin(ang)], [math.sin(ang), math.cos(ang)]])
     t0, xy0 = 10.0 - 0.005, np.zeros(2)
@@ -59,6 +67,7 @@ def test_predict_track_equals_predict_row_by_row(seed: int, n: int, coupled: boo
     np.testing.assert_allclose(std, ref_std, rtol=1e-12, atol=0)
     np.testing.assert_allclose(b.C, a.C, rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(b.x, a.x, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(b.walked_m, a.walked_m, rtol=0, atol=1e-12)
     assert last >= 0 and float(t[last]) == ref_t
     np.testing.assert_array_equal(xy[last], ref_xy)
 

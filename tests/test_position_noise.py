@@ -1,0 +1,93 @@
+"""The position filter's distance-based process noise (estimator/position.py's module docstring):
+no growth standing still, a random walk per metre, the heading and scale errors' (σ d)² across
+and along the walked displacement since the last fix, and the bias acting only while moving."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from estimator.position import PositionFilter, PositionFilterSettings
+
+DISTANCE_ONLY = PositionFilterSettings(
+    position_noise_m2ps=0.0, bias_noise_m2ps3=0.0, initial_position_std_m=0.1,
+    initial_bias_std_mps=0.02,
+)  # fmt: skip
+
+
+def test_standing_still_keeps_the_position_and_its_std() -> None:
+    s = replace(DISTANCE_ONLY, position_noise_m2pm=0.06, heading_error_std_rad=0.08,
+                scale_error_std=0.04, bias_noise_m2ps2pm=1e-4)  # fmt: skip
+    f = PositionFilter(s, np.array([1.0, 2.0]))
+    f.x[:, 1] = [0.3, -0.2]  # a learnt bias must not move a walker who stands (u = 0 at stance)
+    for _ in range(2000):  # 20 s
+        f.predict(np.zeros(2), 0.01)
+    np.testing.assert_array_equal(f.position_m, [1.0, 2.0])
+    assert f.position_std_m == pytest.approx(0.1 * math.sqrt(2.0), rel=1e-12)
+    # The time-based filter (the class's own defaults) grows standing still: the floors.
+    g = PositionFilter(PositionFilterSettings(), np.zeros(2))
+    std0 = g.position_std_m
+    for _ in range(2000):
+        g.predict(np.zeros(2), 0.01)
+    assert g.position_std_m > std0 + 0.1
+
+
+def test_heading_and_scale_errors_grow_with_the_distance_squared() -> None:
+    sig_psi, sig_k = 0.08, 0.03
+    s = replace(DISTANCE_ONLY, heading_error_std_rad=sig_psi, scale_error_std=sig_k)
+    f = PositionFilter(s, np.zeros(2))
+    f.C[1, 1] = f.C[3, 3] = 0.0  # no bias uncertainty: Q's walked term alone
+    P0 = f.C[np.ix_([0, 2], [0, 2])].copy()
+    v = np.array([1.2, 0.0])  # walking along x at 1.2 m/s for 10 s: 12 m
+    for _ in range(1000):
+        f.predict(v, 0.01)
+    d = 12.0
+    P = f.C[np.ix_([0, 2], [0, 2])] - P0
+    np.testing.assert_allclose(P, [[(sig_k * d) ** 2, 0.0], [0.0, (sig_psi * d) ** 2]],
+                               rtol=1e-9, atol=1e-12)  # fmt: skip
+    np.testing.assert_allclose(f.walked_m, [d, 0.0], rtol=1e-12)
+    # Walking a right angle: the heading error is across each leg's share of the displacement.
+    g = PositionFilter(s, np.zeros(2))
+    g.C[1, 1] = g.C[3, 3] = 0.0
+    for u in (np.array([1.0, 0.0]), np.array([0.0, 1.0])):
+        for _ in range(300):
+            g.predict(u, 0.01)
+    w = np.array([3.0, 3.0])
+    lat = np.array([-w[1], w[0]])
+    want = sig_psi**2 * np.outer(lat, lat) + sig_k**2 * np.outer(w, w)
+    np.testing.assert_allclose(g.C[np.ix_([0, 2], [0, 2])] - P0, want, rtol=1e-9, atol=1e-12)
+    # A fix restarts the walked term: the same walk again adds the same variance again.
+    g.update(np.zeros(2), 0.2)
+    assert np.array_equal(g.walked_m, np.zeros(2))
+    before = g.C[np.ix_([0, 2], [0, 2])].copy()
+    for _ in range(300):
+        g.predict(np.array([1.0, 0.0]), 0.01)
+    added = g.C[np.ix_([0, 2], [0, 2])] - before
+    np.testing.assert_allclose(added, [[(sig_k * 3) ** 2, 0.0], [0.0, (sig_psi * 3) ** 2]],
+                               rtol=1e-9, atol=1e-12)  # fmt: skip
+
+
+def test_random_walk_per_metre_is_the_same_at_any_speed() -> None:
+    s = replace(DISTANCE_ONLY, position_noise_m2pm=0.05)
+    out = []
+    for speed in (0.5, 1.25):
+        f = PositionFilter(s, np.zeros(2))
+        f.C[1, 1] = f.C[3, 3] = 0.0
+        n = round(10.0 / speed / 0.01)  # 10 m at this speed
+        for _ in range(n):
+            f.predict(np.array([0.0, speed]), 0.01)
+        out.append(f.C[0, 0] - 0.01)
+    np.testing.assert_allclose(out, [0.5, 0.5], rtol=1e-9)  # 0.05 m²/m × 10 m on each axis
+
+
+def test_the_bias_acts_only_on_steps_that_move() -> None:
+    s = DISTANCE_ONLY
+    f = PositionFilter(s, np.zeros(2))
+    f.x[:, 1] = [0.1, 0.0]
+    f.predict(np.array([1.0, 0.0]), 0.5)  # moving: x⁻ = d − Δt b + Δt u (Table 2)
+    np.testing.assert_allclose(f.position_m, [0.5 - 0.05, 0.0])
+    f.predict(np.zeros(2), 0.5)  # stance
+    np.testing.assert_allclose(f.position_m, [0.5 - 0.05, 0.0])
