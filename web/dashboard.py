@@ -256,6 +256,10 @@ class Dashboard:
             log.warning("dashboard: client %s without a valid ticket: shown nothing",
                         client.client_id)  # fmt: skip
             return
+        # Nothing on the floor casts a shadow (every mesh is added with cast_shadow=False), but
+        # viser's default light does: three 1024² shadow-map cascades, rendered and sampled
+        # every frame for nothing, on a wall screen's software WebGL too. Same look.
+        client.scene.configure_default_lights(enabled=True, cast_shadow=False)
         view: View
         if viewer.role == "admin":
             view = AdminView(self, client, viewer)
