@@ -76,16 +76,17 @@ def _turn_summary(r: GuidanceRun) -> str:
 
 
 STOPPED = (
-    "each miss is 'stopped': at a turn or the arrival due, the fusion's std above guidance's "
-    "tolerance (turn_std_m 0.5 m, arrival_std_m 1 m) with the estimate flagged, so the walker is "
-    "told 'position uncertain' instead, though its along-route error there is 0.02-0.27 m "
-    "(the diagnosis in the suite's JSON)"
+    "each miss is 'stopped': at a turn or the arrival due, the estimate flagged uncertain (std "
+    "0.45-0.67 m at the turn, or a re-lock not yet confirmed) and guidance's uncertain spell not "
+    "yet cleared (std below 0.9 of turn_std_m 0.5 m for 2 s), so the walker is told 'position "
+    "uncertain' instead, though the along-route error at those turns is 0.02-0.25 m (the "
+    "diagnosis in the suite's JSON)"
 )
 BARS_XFAIL = {
-    # Figures of `lodestone evaluate --suite guidance --json` at 0c6f5a0 (docs/guidance.md has the
+    # Figures of `lodestone evaluate --suite guidance --json` at 2c698ff (docs/guidance.md has the
     # per-turn diagnosis); no miss is guidance's own (turn dropped, said late or far).
-    "R1": f"fused: 13 of 16 turns guided within the bars, 1 of 4 walks meets every bar; arrival "
-    f"told 'position uncertain' instead on 2 ({STOPPED})",
+    "R1": f"fused: 14 of 16 turns guided within the bars, 2 of 4 walks meet every bar; the misses "
+    f"and 2 arrivals told 'position uncertain' instead are R1-t0's and R1-t1 cane's ({STOPPED})",
     "R2": f"fused: 23 of 24 turns guided within the bars, 3 of 4 walks meet every bar; the miss "
     f"and an arrival told 'position uncertain' instead are R2-t1 cane's ({STOPPED})",
     "R3": f"fused: 11 of 12 turns guided within the bars, 3 of 4 walks meet every bar; the miss "
