@@ -41,6 +41,7 @@ def env(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Server, Dash
         stream(s, world, 30.0, float("inf"))  # a past session, for the replay
         yield s, world
 
+
 MAPPED = ("n-north-entrance", "j-nw", "j-nc", "j-cl")  # e-vestibule, e-n-1, e-c-1
 
 
@@ -144,14 +145,21 @@ def test_caregiver_sees_their_walker_move_live(env: tuple[Server, DashWorld], br
         time.sleep(0.3)
         first = _walker_line(page, "Walker Ada")
     assert "LIVE — x" in first, first
-    deadline = time.monotonic() + 15
+
+    # The line's own clock ("updated ...") changes while a walker stands at the start (the walk
+    # begins with a still warm-up, where the position rightly stays put): wait for x, y to move.
+    def xy_of(line: str) -> tuple[float, ...]:
+        return tuple(map(float, re.findall(r"[xy] (-?[\d.]+) m", line)))
+
+    deadline = time.monotonic() + 20
     moved = first
-    while (moved == first or "LIVE" not in moved) and time.monotonic() < deadline:
+    while (xy_of(moved) == xy_of(first) or "LIVE" not in moved) and time.monotonic() < deadline:
         time.sleep(0.5)
         moved = _walker_line(page, "Walker Ada")
-    assert moved != first, f"the position did not change: {first!r}"
-    xy = [tuple(map(float, re.findall(r"[xy] (-?[\d.]+) m", s))) for s in (first, moved)]
-    assert xy[0] != xy[1]
+    assert "LIVE" in moved, moved
+    assert len(xy_of(first)) == 2 and xy_of(moved) != xy_of(first), (
+        f"the position did not change: {first!r} -> {moved!r}"
+    )
     time.sleep(2.0)
     shot(page, "caregiver-live")
     # Bob, another caregiver, sees nothing of Walker Ada while she streams.
