@@ -221,6 +221,11 @@ class GuidedPoses:
     uncertain: np.ndarray
     true_xy_m: np.ndarray
     travel_heading_rad: np.ndarray | None = None
+    position_cov_m2: np.ndarray | None = None
+    """(N, 3) the fused position's horizontal covariance (P_xx, P_xy, P_yy), m², when the
+    estimator gives it (None: not given)."""
+    unconfirmed: np.ndarray | None = None
+    """(N,) the ``uncertain`` flag's unconfirmed re-lock part, when the estimator gives it."""
 
 
 def demo_graph(building: Building | None = None) -> BuildingGraph:
@@ -243,9 +248,13 @@ def fused_poses(walk: SimulatedWalk, mmap: MagneticMap, settings: FusionSettings
     out = fe.run(walk.samples)
     k = _rows(walk)
     imu = out.imu_position_m[k, :2]
+    # The covariance and the re-lock flag, from an estimator that gives them.
+    cov, unconfirmed = getattr(out, "position_cov_m2", None), getattr(out, "unconfirmed", None)
     return GuidedPoses(out.t_s[k], out.position_m[k, :2], out.position_std_m[k],
                        out.uncertain[k].copy(), walk.truth.position_m[k, :2],
-                       travel_headings(out.t_s[k], imu))  # fmt: skip
+                       travel_headings(out.t_s[k], imu),
+                       None if cov is None else np.asarray(cov)[k],
+                       None if unconfirmed is None else np.asarray(unconfirmed)[k])  # fmt: skip
 
 
 def true_poses(walk: SimulatedWalk) -> GuidedPoses:
@@ -284,9 +293,12 @@ def guide(
         h = None if travel is None or not math.isfinite(travel[k]) else float(travel[k])
         if np.all(np.isfinite(xy)) and math.isfinite(std):
             last = (float(xy[0]), float(xy[1]))
-            p = GuidancePose(
-                float(poses.t_s[k]), last, None, std, bool(poses.uncertain[k]), travel_heading_rad=h
-            )
+            c = None if poses.position_cov_m2 is None else poses.position_cov_m2[k]
+            cov = None if c is None else (float(c[0]), float(c[1]), float(c[2]))
+            unconfirmed = poses.unconfirmed is not None and bool(poses.unconfirmed[k])
+            p = GuidancePose(float(poses.t_s[k]), last, None, std, bool(poses.uncertain[k]),
+                             travel_heading_rad=h, position_cov_m2=cov,
+                             unconfirmed=unconfirmed)  # fmt: skip
         elif math.isfinite(last[0]):  # no position: uncertain, where it was last
             p = GuidancePose(float(poses.t_s[k]), last, None, math.inf, True, travel_heading_rad=h)
         else:

@@ -147,6 +147,11 @@ class GuidanceSettings:
     ``uncertain_clear_ratio`` of what is due: a filter's std hovering at a threshold flickers,
     and "please stop", "position found" every second helps nobody."""
     uncertain_clear_ratio: float = 0.9
+    point_clear_ratio: float = 1.0
+    """... except where a point instruction (a turn, the arrival, a floor change) falls due
+    within point_lead_s: there the episode ends at once when the 1-sigma is within this share
+    of the point's tolerance (0: never). Waiting 2 s for 0.9 of it walks the walker past the
+    turn; the turn instruction itself is what they hear next, and it has its own tolerance."""
     warning_std_m: float = 1.0
     """Above this 1-sigma an off-route or wrong-way warning needs the estimate
     ``confident_sigma`` sigma beyond its threshold (below it, the threshold alone)."""
@@ -190,6 +195,14 @@ class GuidancePose:
     travel_heading_rad: float | None = None
     """Direction of travel over the last stride from the foot IMU's own track (rad, as
     ``heading_rad``; None while standing or unknown): :mod:`app.guidance.heading`."""
+    position_cov_m2: tuple[float, float, float] | None = None
+    """The position's horizontal covariance (P_xx, P_xy, P_yy), m², in the frame of ``xy_m``
+    (None: not given; guidance then takes it isotropic, ``position_std_m``² split evenly).
+    A map match places the walker better along the route than across it, so a turn (said
+    0.5 m before it) is judged by the 1-sigma along the route, off route by the one across."""
+    unconfirmed: bool = False
+    """The ``uncertain`` flag is (also) a re-lock its estimator has not yet confirmed
+    (``FusionSettings.relock_confirm_m``), not only a large std."""
 
     @staticmethod
     def from_pose(pose: Pose, level: int | None = None, uncertain: bool = False) -> GuidancePose:
@@ -198,6 +211,8 @@ class GuidancePose:
             float(pose.t_s), (float(pose.position_m[0]), float(pose.position_m[1])),
             None if h is None else float(h), float(pose.position_std_m),
             uncertain or bool(pose.diagnostics.get("uncertain", 0.0)), level,
+            position_cov_m2=_cov_of(pose.diagnostics),
+            unconfirmed=bool(pose.diagnostics.get("unconfirmed", 0.0)),
         )  # fmt: skip
 
 
@@ -282,6 +297,9 @@ class GuidanceSession:
         self._over_since: float | None = None
         self._ok_since: float | None = None
         self._std = 0.0
+        """The 1-sigma guidance judges by: along the route (:meth:`_route_std_m`), bounded near
+        a known start (:meth:`_start_std_m`)."""
+        self._std_across = 0.0
         self._need = math.inf
         self._point_now = False
         self._flagged = False
@@ -337,8 +355,9 @@ class GuidanceSession:
         travel = self._travel_rad(p)
         if travel is not None:
             self._last_travel = (p.t_s, travel)
-        self._std = p.position_std_m if math.isfinite(p.position_std_m) else math.inf
-        self._std = min(self._std, self._start_std_m(p))
+        along, across = self._route_std_m(p)
+        bound = self._start_std_m(p)
+        self._std, self._std_across = min(along, bound), min(across, bound)
         hard = not self._std <= self.settings.uncertain_std_m
         uncertain = self._uncertain_now(p, hard)
         out += self._watch_stop(p)
@@ -408,12 +427,37 @@ class GuidanceSession:
             self._lost = True  # the position was not tracked meanwhile: search wide on resume
             return True
         if self._uncertain.active:
+            at_point = need in (st.turn_std_m, st.arrival_std_m) and need < st.uncertain_std_m
+            if at_point and self._fits(st.point_clear_ratio * need):
+                return False
             return self._ok_since is None or p.t_s - self._ok_since < st.uncertain_clear_s
         since = self._over_since
         if since is not None and (self._point_now or p.t_s - since >= st.uncertain_confirm_s):
             self._lost = False
             return True
         return False
+
+    def _route_std_m(self, p: GuidancePose) -> tuple[float, float]:
+        """The pose's uncertainty along and across the route where the walker is, each as the
+        horizontal 1-sigma of an isotropic estimate as uncertain in that direction (√2 σ_along,
+        √2 σ_across, m: what the tolerances, set as horizontal 1-sigmas, are compared with).
+        The covariance projected on the leg's tangent t and normal n, σ² = tᵀ P t (a turn said
+        0.5 m before it is early or late by the error along the route; off route is the error
+        across it); without a covariance (or before the route), both the pose's std."""
+        std = p.position_std_m if math.isfinite(p.position_std_m) else math.inf
+        c = p.position_cov_m2
+        if (
+            c is None
+            or self.route is None
+            or not math.isfinite(std)
+            or not all(math.isfinite(v) for v in c)
+        ):
+            return std, std
+        t = self._leg.tangent_at(min(max(self._s, 0.0), self._leg.length_m))
+        tx, ty = float(t[0]), float(t[1])
+        var_along = c[0] * tx * tx + 2.0 * c[1] * tx * ty + c[2] * ty * ty  # tᵀ P t
+        var_across = c[0] * ty * ty - 2.0 * c[1] * tx * ty + c[2] * tx * tx  # nᵀ P n, n = Jt
+        return math.sqrt(max(2.0 * var_along, 0.0)), math.sqrt(max(2.0 * var_across, 0.0))
 
     def _start_std_m(self, p: GuidancePose) -> float:
         """Guidance's own bound on the 1-sigma near a known start: the walker starts at a known
@@ -499,6 +543,7 @@ class GuidanceSession:
                 "lateral_m": self._d, "speed_mps": self._speed(),
                 "remaining_m": self._remaining(), "reroutes": float(self.reroutes),
                 "arrived": float(self._arrived), "need_std_m": self._need, "std_m": self._std,
+                "across_std_m": self._std_across,
                 "uncertain": float(self._uncertain.active)}  # fmt: skip
 
     # ----------------------------------------------------------------- planning
@@ -627,8 +672,10 @@ class GuidanceSession:
                     key=self._rkey("level"),
                 )
             return out
-        margin = (st.confident_sigma * self._std
-                  if confident_only or not self._fits(st.warning_std_m) else 0.0)  # fmt: skip
+        # Off route is judged by the error across the route, the wrong way by the one along it.
+        wide = confident_only or not self._fits(st.warning_std_m)
+        margin = st.confident_sigma * self._std if wide else 0.0
+        margin_off = st.confident_sigma * self._std_across if wide else 0.0
         s, d = self._project()
         self._s, self._d = s, d
         away, back = self._leaving(s, d)
@@ -644,7 +691,7 @@ class GuidanceSession:
             self._alert_active.discard("off_route")
             self._alert_active.discard("wrong_way")
         # Off route (sustained) or the wrong way (on the route, going backwards).
-        if d > off_m + margin:
+        if d > off_m + margin_off:
             if self._off_since is None:
                 self._off_since = p.t_s
             if (
@@ -658,6 +705,7 @@ class GuidanceSession:
             if (
                 self._s_max - s >= back_m + margin
                 and p.t_s - self._last_warning_t >= st.warning_repeat_s
+                and not self._travel_onwards(p)
             ):
                 out += self._warn("wrong_way", p)
                 return out
@@ -700,6 +748,18 @@ class GuidanceSession:
         n = math.hypot(c, sn)
         if n > 1e-9:
             self._travel_offset_sc = (c / n, sn / n)
+
+    def _travel_onwards(self, p: GuidancePose) -> bool:
+        """Whether the pose's direction of travel (the foot IMU's, less the learnt offset) is
+        within 90° of the route's onwards direction at the furthest point reached: then an arc
+        fallen back is the position estimate going back (a map match slipping back along the
+        corridor behind), not the walker, who still walks the route onwards."""
+        h = self._travel_rad(p)
+        if h is None:
+            return False
+        leg = self._leg
+        t = leg.tangent_at(min(max(self._s_max, 0.0), leg.length_m))
+        return math.cos(h) * float(t[0]) + math.sin(h) * float(t[1]) > 0.0
 
     def _reversed(self, p: GuidancePose) -> bool:
         """Whether the pose's direction of travel has been against the route at the walker's
@@ -1408,6 +1468,16 @@ class GuidanceSession:
         a = Alert(self._now, kind, payload, severity)  # type: ignore[arg-type]
         self.alerts.append(a)
         return [a]
+
+
+def _cov_of(diagnostics: Mapping[str, float]) -> tuple[float, float, float] | None:
+    """(P_xx, P_xy, P_yy) m² from a pose's diagnostics keys ``position_var_xx_m2``,
+    ``position_cov_xy_m2``, ``position_var_yy_m2`` (None unless all three are there)."""
+    keys = ("position_var_xx_m2", "position_cov_xy_m2", "position_var_yy_m2")
+    if not all(k in diagnostics for k in keys):
+        return None
+    xx, xy, yy = (float(diagnostics[k]) for k in keys)
+    return xx, xy, yy
 
 
 def _turn_index(nxt: tuple[int, Feature] | None) -> int | None:
