@@ -1,0 +1,488 @@
+"""Where the fused error of the sim suite comes from (issue 4, bar 1): an error budget.
+
+    .venv/bin/python bench/fusion_error_budget.py [--routes R1,R2,R3] [--trials 4]
+        [--seeds tuning|suite] [--oracles none,map,match,every1,every2] [--json]
+
+Not a speed benchmark: it walks the sim suite's routes (``app.sim_suite``: the survey map, the
+trial walks, ``initial_pose``) through :class:`estimator.fusion.FusedEstimator` with probes on
+the matcher and the position filter, and splits the error against the simulator's truth:
+
+(a) **map** — the survey's own placement: the arc along the route each survey MTS sample was
+    mapped at (``estimator.survey.align_survey``) minus the arc of the true MTS centre at that
+    instant projected on the route (+: the map holds the field ahead of where it was measured);
+(b) **match** — each accepted match's place on the map minus the true arc of the walker's MTS
+    at the match's instant, in the walking sense (+: ahead), its bias and spread; less the
+    map's own error at the matched place, the DTW's share; and the measurement fused (the
+    foot implied by the match, ``FusedEstimator._foot_from_match``) minus the true foot at that
+    instant, along and across the route;
+(c) **between matches** — the footfall error against the distance walked since the last fused
+    match, and at the first footfall after each;
+(d) **along / across** — each footfall's error split along the route's tangent at the true
+    foot (walking sense) and across it (+: right of the walking direction).
+
+Oracles (``--oracles``), each a full re-run with one part made perfect: ``map`` the survey's
+samples placed at their true arc (the same readings, sensor noise and surveyor's sideways
+offset kept); ``match`` every accepted match's place replaced by the truth (its sigma kept);
+``everyK`` a match every K m of walking instead of every ``match_every_m`` (0.5 m).
+``--seeds tuning`` (the default) are the walks and maps of ``seeds="tuning"`` in
+``app.guidance_suite`` (7000+), not the suite's: explore on these.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+# Run as a script, this file's folder comes first on sys.path, where bench/estimator.py would
+# shadow the ``estimator`` package: take it off before importing anything of the project's.
+_HERE = Path(__file__).resolve().parent
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
+_ROOT = _HERE.parent
+if str(_ROOT) not in sys.path:
+    sys.path.insert(0, str(_ROOT))
+
+from app.guidance_suite import TUNING_SEED, walk_seed  # noqa: E402
+from app.sim_suite import (  # noqa: E402
+    ROUTES,
+    SENSORS,
+    TRIAL_PROFILES,
+    device_calibration,
+    initial_pose,
+)
+from estimator.fusion import FusedEstimator, FusionSettings  # noqa: E402
+from estimator.magmap import MagneticMap  # noqa: E402
+from estimator.matcher import Match  # noqa: E402
+from estimator.sim.building import demo_building, route_path  # noqa: E402
+from estimator.sim.walk import SimulatedWalk, simulate_survey, simulate_walk  # noqa: E402
+from estimator.survey import (  # noqa: E402
+    SurveySettings,
+    _combine,
+    _Pass,
+    align_survey,
+    polyline_between,
+)
+from estimator.types import FloatArray  # noqa: E402
+
+DIST_BINS_M = (0.0, 0.5, 1.0, 2.0, 4.0, 8.0, math.inf)
+"""Bins of the distance walked since the last fused match, m (part c)."""
+
+
+# --------------------------------------------------------------------------- geometry
+
+
+@dataclass(frozen=True)
+class Route:
+    """A route's polyline with its arc per vertex, for projecting points onto it."""
+
+    xy: FloatArray
+    arc: FloatArray
+
+    @staticmethod
+    def of(xy: FloatArray) -> Route:
+        steps = np.linalg.norm(np.diff(xy, axis=0), axis=1)
+        return Route(xy, np.concatenate([[0.0], np.cumsum(steps)]))
+
+    def project(
+        self, p: FloatArray, hint_s: FloatArray | None = None, reach_m: float = 3.0
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Points (N, 2) → arc along the route (N,), m; signed offset (N,), m (+: left of the
+        route's direction); the route's unit tangent there (N, 2). ``hint_s`` (N,): the point
+        is sought only on the route's parts within ``reach_m`` of that arc (a route that
+        passes a place twice has two nearest parts there)."""
+        a, b = self.xy[:-1], self.xy[1:]
+        ab = b - a
+        L2 = np.maximum(np.sum(ab * ab, axis=1), 1e-12)
+        f = np.clip(np.einsum("nkj,kj->nk", p[:, None, :] - a[None], ab) / L2, 0.0, 1.0)
+        near = a[None] + f[..., None] * ab[None]
+        d = np.linalg.norm(p[:, None, :] - near, axis=2)
+        if hint_s is not None:
+            s_near = self.arc[:-1][None] + f * np.sqrt(L2)[None]
+            d = np.where(np.abs(s_near - np.asarray(hint_s)[:, None]) <= reach_m, d, np.inf)
+        k = np.argmin(d, axis=1)
+        rows = np.arange(p.shape[0])
+        tan = ab[k] / np.sqrt(L2[k])[:, None]
+        s = self.arc[k] + f[rows, k] * np.sqrt(L2[k])
+        rel = p - near[rows, k]
+        off = tan[:, 0] * rel[:, 1] - tan[:, 1] * rel[:, 0]
+        return s, off, tan
+
+    def project_track(self, p: FloatArray, step_m: float = 1.0) -> FloatArray:
+        """Arcs (N,) of a walk's points (N, 2) in order along the route: each sought within
+        ``step_m`` of the arc of the point before it (``project``'s hint) from the route's
+        start, so that a place passed twice is taken on the pass being walked."""
+        out = np.empty(p.shape[0])
+        s = 0.0
+        for i in range(p.shape[0]):
+            s = float(self.project(p[i : i + 1], np.array([s]), step_m)[0][0])
+            out[i] = s
+        return out
+
+
+def _interp_rows(t: FloatArray, tt: FloatArray, v: FloatArray) -> FloatArray:
+    return np.column_stack([np.interp(t, tt, v[:, j]) for j in range(v.shape[1])])
+
+
+# --------------------------------------------------------------------------- maps
+
+
+@dataclass
+class RouteMap:
+    """A route's survey map, its placement error per survey sample (part a) and the truth."""
+
+    map: MagneticMap
+    perfect: MagneticMap
+    chain_s: FloatArray  # mapped arc of each usable survey sample, m
+    error_m: FloatArray  # its placement error (mapped − true arc), m
+    lateral_m: FloatArray  # the survey MTS's true offset from the route's line, m
+
+    def error_at(self, s: FloatArray) -> FloatArray:
+        """The map's placement error at map arcs s: the mean error of the survey samples
+        mapped within the map's averaging window (±0.1 m) of each, interpolated between."""
+        order = np.argsort(self.chain_s)
+        cs, e = self.chain_s[order], self.error_m[order]
+        grid = np.arange(cs[0], cs[-1], 0.1)
+        cum = np.concatenate([[0.0], np.cumsum(e)])
+        lo = np.searchsorted(cs, grid - 0.1)
+        hi = np.searchsorted(cs, grid + 0.1)
+        mean = np.where(hi > lo, (cum[hi] - cum[lo]) / np.maximum(hi - lo, 1), np.nan)
+        good = np.isfinite(mean)
+        out: FloatArray = np.interp(s, grid[good], mean[good])
+        return out
+
+
+def route_map(route: str, seed: int, settings: FusionSettings) -> RouteMap:
+    """``app.sim_suite.route_map``'s map, rebuilt step by step so that the survey samples'
+    placement can be compared with the truth, and the same map with every sample at its true
+    arc (the ``map`` oracle)."""
+    b = demo_building()
+    rp = route_path(b, route)
+    geo = Route.of(rp.xy_m[:, :2])
+    sv = simulate_survey(b, route, seed, SENSORS)
+    st = SurveySettings(fusion=settings, spacing_m=0.1, placement="track")
+    node_s = np.asarray(rp.node_arc_m, dtype=np.float64)
+    stretches = [polyline_between(rp.xy_m, float(a), float(c))
+                 for a, c in zip(node_s[:-1], node_s[1:], strict=True)]  # fmt: skip
+    al = align_survey(sv.samples, [t for _, t in sv.marks], stretches, st, device_calibration(sv))
+    tr = sv.truth
+    centre = _interp_rows(al.t_s, tr.mts_t_s, tr.mts_centre_m[:, :2])
+    s_true, lateral, _ = geo.project(centre, geo.project_track(centre[::10]).repeat(10)[
+        : centre.shape[0]])  # fmt: skip
+    half = 0.5 * st.average_m
+
+    def build(chain: FloatArray) -> MagneticMap:
+        rows = np.flatnonzero(al.usable & (chain >= -half) & (chain <= al.node_chain_m[-1] + half))
+        s = chain[rows] + node_s[0]
+        order = np.argsort(s, kind="stable")
+        rows, s = rows[order], s[order]
+        ps = [_Pass(s, al.b_ut[rows], al.g5_ut_per_m[rows], al.orientation[rows])]
+        m = _combine(0, rp.xy_m, ps, st, [float(v) for v in al.stretch_scale]).map
+        return replace(m, g5_ut_per_m=np.full_like(m.g5_ut_per_m, np.nan))  # with_tensor=False
+
+    use = al.usable & (al.chain_m >= 0.0) & (al.chain_m <= al.node_chain_m[-1])
+    chain_s = al.chain_m + node_s[0]
+    return RouteMap(build(al.chain_m), build(s_true - node_s[0]), chain_s[use],
+                    (chain_s - s_true)[use], lateral[use])  # fmt: skip
+
+
+# --------------------------------------------------------------------------- probed runs
+
+
+@dataclass
+class Probe:
+    """What one run's matcher and filter did: per match attempt (t, match, true MTS arc), per
+    fusion (t, z, the match's record index)."""
+
+    matches: list[tuple[float, Match, float]] = field(default_factory=list)
+    fused: list[tuple[float, FloatArray, int]] = field(default_factory=list)
+
+
+def probed_run(
+    walk: SimulatedWalk, mmap: MagneticMap, settings: FusionSettings, geo: Route, oracle: str
+) -> tuple[Any, Probe]:
+    """The fusion of ``walk`` on ``mmap`` with probes (``oracle == "match"``: each accepted
+    match's place replaced by the truth of the walker's MTS at its instant)."""
+    fe = FusedEstimator(settings, mmap, device_calibration(walk), initial_pose(walk))
+    tr = walk.truth
+    probe = Probe()
+    assert fe.matcher is not None and fe.filter is not None
+    matcher, filt = fe.matcher, fe.filter
+    update, update_general = matcher.update, filt.update_general
+    sp = mmap.spacing_m
+
+    centre = tr.mts_centre_m[:, :2]
+    hint = np.interp(np.arange(centre.shape[0]), np.arange(0, centre.shape[0], 5),
+                     geo.project_track(centre[::5]))  # fmt: skip
+    mts_arc = geo.project(centre, hint)[0]
+
+    def true_mts_arc(t: float) -> float:
+        return float(np.interp(t, tr.mts_t_s, mts_arc))
+
+    def on_update(distance_m: float, features: FloatArray) -> Match | None:
+        m = update(distance_m, features)
+        if m is None:
+            return None
+        t = fe._due_t
+        s_true = true_mts_arc(t)
+        if oracle == "match" and m.accepted:
+            idx = min(max(s_true / sp, 0.0), len(mmap) - 1.0)
+            m = replace(m, index=idx, s_m=idx * sp, xy_m=mmap.xy_at(idx))
+            matcher._last = m
+        probe.matches.append((t, m, s_true))
+        return m
+
+    def on_fuse(z: FloatArray, R: FloatArray) -> FloatArray:
+        probe.fused.append((fe._due_t, np.asarray(z, dtype=np.float64).copy(),
+                            len(probe.matches) - 1))  # fmt: skip
+        return update_general(z, R)
+
+    matcher.update = on_update  # type: ignore[method-assign]
+    filt.update_general = on_fuse  # type: ignore[method-assign, assignment]
+    out = fe.run(walk.samples)
+    return out, probe
+
+
+def _stats(x: FloatArray) -> dict[str, float]:
+    x = np.asarray(x, dtype=np.float64)
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        return {"n": 0, "bias": math.nan, "std": math.nan, "rms": math.nan, "mean_abs": math.nan}
+    return {"n": int(x.size), "bias": float(x.mean()), "std": float(x.std()),
+            "rms": float(np.sqrt(np.mean(x * x))),
+            "mean_abs": float(np.mean(np.abs(x)))}  # fmt: skip
+
+
+def budget_walk(
+    walk: SimulatedWalk, rm: RouteMap, settings: FusionSettings, geo: Route, oracle: str
+) -> dict[str, Any]:
+    """One walk's budget (parts b–d) under ``oracle``."""
+    mmap = rm.perfect if oracle == "map" else rm.map
+    out, probe = probed_run(walk, mmap, settings, geo, oracle)
+    tr = walk.truth
+    idx = np.clip(tr.footfall_index.astype(np.int64), 0, len(out) - 1)
+    truth = tr.footfall_xyz_m[:, :2]
+    est = out.position_m[idx, :2]
+    err = est - truth
+    e = np.linalg.norm(err, axis=1)
+    s_f, off_true, tan_f = geo.project(truth, geo.project_track(truth, 2.5))
+    _, off_est, _ = geo.project(np.where(np.isfinite(est), est, truth), s_f)
+    # The walking sense along the route: the true foot's progress (a route is walked forwards).
+    along = np.sum(err * tan_f, axis=1)
+    across = -(tan_f[:, 0] * err[:, 1] - tan_f[:, 1] * err[:, 0])  # + right of walking
+    # (b) matches: the matched place against the truth, in the walking sense.
+    acc = [(t, m, s) for t, m, s in probe.matches if m.accepted]
+    m_err = np.array([m.direction * (m.s_m - s) for _, m, s in acc])
+    map_err = np.array([m.direction * float(rm.error_at(np.array([m.s_m]))[0]) for _, m, _ in acc])
+    # The measurement fused (foot) against the true foot at its instant.
+    if probe.fused:
+        ft = np.array([f[0] for f in probe.fused])
+        z = np.array([f[1] for f in probe.fused])
+        foot = _interp_rows(ft, tr.t_s, tr.position_m[:, :2])
+        _, _, tan_z = geo.project(foot, np.interp(ft, tr.footfall_t_s, s_f))
+        dz = z - foot
+        z_along = np.sum(dz * tan_z, axis=1)
+        z_across = -(tan_z[:, 0] * dz[:, 1] - tan_z[:, 1] * dz[:, 0])
+    else:
+        ft = np.zeros(0)
+        z_along = z_across = np.zeros(0)
+    # (c) error against the distance walked since the last fused match (true foot arc).
+    t_ff = tr.footfall_t_s
+    k = np.searchsorted(ft, t_ff, side="right") - 1
+    arc_at_fuse = np.interp(ft, t_ff, s_f) if ft.size else np.zeros(0)
+    since = np.where(k >= 0, s_f - arc_at_fuse[np.maximum(k, 0)], np.inf) if ft.size else (
+        np.full(e.shape, np.inf))  # fmt: skip
+    bins = []
+    for lo, hi in zip(DIST_BINS_M[:-1], DIST_BINS_M[1:], strict=True):
+        sel = (since >= lo) & (since < hi)
+        bins.append({"from_m": lo, "to_m": hi, "n": int(sel.sum()),
+                     "mean_error_m": float(e[sel].mean()) if sel.any() else math.nan})  # fmt: skip
+    first = np.zeros(e.shape, dtype=bool)
+    if ft.size:
+        kk = np.searchsorted(t_ff, ft, side="right")  # the first footfall after each fusion
+        first[kk[kk < e.shape[0]]] = True
+    return {
+        "mean_error_m": float(np.mean(e)),
+        "along": _stats(along),
+        "across": _stats(across),
+        "true_right_of_line": _stats(-off_true),
+        "est_right_of_line": _stats(-off_est),
+        "match": _stats(m_err),
+        "match_minus_map": _stats(m_err - map_err),
+        "matches": len(probe.matches),
+        "accepted": len(acc),
+        "fused": len(probe.fused),
+        "z_along": _stats(z_along),
+        "z_across": _stats(z_across),
+        "since_bins": bins,
+        "after_fusion_mean_error_m": float(e[first].mean()) if first.any() else math.nan,
+        "scale_mean": float(np.mean([m.scale for _, m, _ in acc])) if acc else math.nan,
+    }
+
+
+def _seeds(route: str, trial: int, seeds: str) -> tuple[int, int]:
+    """(walk seed, map seed) as ``app.guidance_suite.suite_walks``."""
+    ri = ROUTES.index(route)
+    map_seed = (100 if seeds == "suite" else TUNING_SEED + 100) + ri
+    return walk_seed("route", route, trial, seeds), map_seed
+
+
+def oracle_settings(base: FusionSettings, oracle: str) -> FusionSettings:
+    if oracle.startswith("every"):
+        every = float(oracle[len("every") :])
+        return replace(base, matcher=replace(base.matcher, match_every_m=every))
+    return base
+
+
+def _mean_stats(parts: list[dict[str, float]]) -> dict[str, float]:
+    """Pooled over walks: bias and rms weighted by count, std from them."""
+    n = np.array([p["n"] for p in parts], dtype=np.float64)
+    if n.sum() == 0:
+        return {"n": 0, "bias": math.nan, "std": math.nan, "rms": math.nan, "mean_abs": math.nan}
+    w = n / n.sum()
+
+    def pool(key: str) -> float:
+        v = np.array([p[key] if p["n"] else 0.0 for p in parts])
+        return float(np.sum(w * v))
+
+    b = pool("bias")
+    ms = float(np.sum(w * np.array([p["rms"] ** 2 if p["n"] else 0.0 for p in parts])))
+    return {"n": int(n.sum()), "bias": b, "std": math.sqrt(max(ms - b * b, 0.0)),
+            "rms": math.sqrt(ms), "mean_abs": pool("mean_abs")}  # fmt: skip
+
+
+def run_budget(
+    routes: tuple[str, ...], trials: int, seeds: str, oracles: tuple[str, ...],
+    settings: FusionSettings | None = None,
+) -> dict[str, Any]:  # fmt: skip
+    st = settings or FusionSettings()
+    b = demo_building()
+    out: dict[str, Any] = {"seeds": seeds, "trials": trials, "routes": {}}
+    for route in routes:
+        geo = Route.of(route_path(b, route).xy_m[:, :2])
+        _, map_seed = _seeds(route, 0, seeds)
+        rm = route_map(route, map_seed, st)
+        walks = []
+        for k in range(trials):
+            ws, _ = _seeds(route, k, seeds)
+            walks.append(simulate_walk(b, route, TRIAL_PROFILES[k % len(TRIAL_PROFILES)], ws,
+                                       SENSORS))  # fmt: skip
+        r: dict[str, Any] = {"placement": {**_stats(rm.error_m), "lateral": _stats(rm.lateral_m)}}
+        for oracle in oracles:
+            per = [budget_walk(w, rm, oracle_settings(st, oracle), geo, oracle) for w in walks]
+            agg: dict[str, Any] = {
+                "mean_error_m": float(np.mean([p["mean_error_m"] for p in per])),
+                "per_trial_m": [round(p["mean_error_m"], 4) for p in per],
+                "after_fusion_mean_error_m": float(np.nanmean(
+                    [p["after_fusion_mean_error_m"] for p in per])),
+                "matches": int(sum(p["matches"] for p in per)),
+                "accepted": int(sum(p["accepted"] for p in per)),
+                "fused": int(sum(p["fused"] for p in per)),
+                "scale_mean": float(np.nanmean([p["scale_mean"] for p in per])),
+            }  # fmt: skip
+            for key in ("along", "across", "true_right_of_line", "est_right_of_line", "match",
+                        "match_minus_map", "z_along", "z_across"):  # fmt: skip
+                agg[key] = _mean_stats([p[key] for p in per])
+            bins = []
+            for j, bn in enumerate(per[0]["since_bins"]):
+                n = sum(p["since_bins"][j]["n"] for p in per)
+                tot = sum(p["since_bins"][j]["n"] * p["since_bins"][j]["mean_error_m"]
+                          for p in per if p["since_bins"][j]["n"])  # fmt: skip
+                bins.append({"from_m": bn["from_m"], "to_m": bn["to_m"], "n": n,
+                             "mean_error_m": tot / n if n else math.nan})  # fmt: skip
+            agg["since_bins"] = bins
+            r[oracle] = agg
+        out["routes"][route] = r
+    return out
+
+
+def _f(v: float) -> str:
+    return "   nan" if not math.isfinite(v) else f"{v:+6.3f}"
+
+
+def format_budget(r: dict[str, Any]) -> str:
+    lines = [f"Fused error budget, seeds {r['seeds']}, {r['trials']} trials per route "
+             "(m; along: + ahead in the walking sense; across: + right)"]  # fmt: skip
+    for route, rr in r["routes"].items():
+        mp = rr["placement"]
+        lines += ["", f"{route}: (a) map placement (mapped - true arc of the survey MTS): "
+                  f"bias {_f(mp['bias'])} std {_f(mp['std'])} rms {_f(mp['rms'])}; "
+                  f"surveyor's MTS off the line rms {_f(mp['lateral']['rms'])}"]  # fmt: skip
+        lines.append(f"  {'oracle':8s} {'fused':>6s} {'after':>6s} {'al.bias':>7s} {'al.std':>6s} "
+                     f"{'ac.bias':>7s} {'ac.std':>6s} | {'match b':>7s} {'std':>6s} "
+                     f"{'-map b':>6s} {'std':>6s} | {'z al.b':>6s} {'std':>6s} {'z ac.b':>6s} "
+                     f"{'std':>6s} | {'acc':>4s} {'fused':>5s} scale")  # fmt: skip
+        for oracle, o in rr.items():
+            if oracle == "placement":
+                continue
+            lines.append(
+                f"  {oracle:8s} {o['mean_error_m']:6.3f} {o['after_fusion_mean_error_m']:6.3f} "
+                f"{_f(o['along']['bias']):>7s} {o['along']['std']:6.3f} "
+                f"{_f(o['across']['bias']):>7s} {o['across']['std']:6.3f} | "
+                f"{_f(o['match']['bias']):>7s} {o['match']['std']:6.3f} "
+                f"{_f(o['match_minus_map']['bias'])} {o['match_minus_map']['std']:6.3f} | "
+                f"{_f(o['z_along']['bias'])} {o['z_along']['std']:6.3f} "
+                f"{_f(o['z_across']['bias'])} {o['z_across']['std']:6.3f} | "
+                f"{o['accepted']:4d} {o['fused']:5d} {o['scale_mean']:.3f}"
+            )  # fmt: skip
+        for oracle, o in rr.items():
+            if "since_bins" not in o:
+                continue
+            t, e = o["true_right_of_line"], o["est_right_of_line"]
+            lines.append(f"  (d) {oracle:8s} right of the route's line: true foot bias "
+                         f"{_f(t['bias'])} std {t['std']:.3f}; estimate bias {_f(e['bias'])} "
+                         f"std {e['std']:.3f}")  # fmt: skip
+            cells = " ".join(f"{bn['from_m']:g}-{bn['to_m']:g}:{bn['mean_error_m']:.3f}"
+                             f"({bn['n']})" for bn in o["since_bins"])  # fmt: skip
+            lines.append(f"  (c) {oracle:8s} error by m walked since a fusion: {cells}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
+    ap.add_argument("--routes", default=",".join(ROUTES))
+    ap.add_argument("--trials", type=int, default=4)
+    ap.add_argument("--seeds", choices=("tuning", "suite"), default="tuning")
+    ap.add_argument(
+        "--oracles",
+        default="none,map,match,every1,every2",
+        help="comma-separated: none, map, match, everyK (a match every K m)",
+    )
+    ap.add_argument(
+        "--matcher",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="a MatcherSettings field of the fusion's matcher set to a number "
+        "(repeatable), e.g. scale_std=0.03",
+    )
+    ap.add_argument(
+        "--fusion",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="a FusionSettings field set to a number (repeatable), e.g. cross_track_std_m=0.15",
+    )
+    ap.add_argument("--json", action="store_true")
+    a = ap.parse_args(argv)
+    st = FusionSettings()
+    for item in a.matcher:
+        name, _, value = item.partition("=")
+        st = replace(st, matcher=replace(st.matcher, **{name: float(value)}))  # type: ignore[arg-type]
+    for item in a.fusion:
+        name, _, value = item.partition("=")
+        st = replace(st, **{name: float(value)})  # type: ignore[arg-type]
+    routes = tuple(x for x in a.routes.split(",") if x)
+    oracles = tuple(x for x in a.oracles.split(",") if x)
+    r = run_budget(routes, a.trials, a.seeds, oracles, st)
+    print(json.dumps(r, indent=2) if a.json else format_budget(r))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
