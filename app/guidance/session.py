@@ -76,6 +76,12 @@ class GuidanceSettings:
     remaining_min_m: float = 12.0
     """... down to this."""
     arrival_m: float = 0.5
+    """The arrival is said once the position is this close to the destination ..."""
+    arrival_stopped_m: float = 1.0
+    arrival_stopped_s: float = 1.5
+    """... or once the walker has stood (the position within 0.2 m for ``arrival_stopped_s``)
+    this close to it: a walker who stops at the door is there, and a lagging estimate (the
+    fusion's usual error, a few decimetres) would otherwise never get within ``arrival_m``."""
     off_route_m: float = 2.5
     off_route_confirm_s: float = 0.4
     wrong_way_m: float = 2.5
@@ -157,8 +163,12 @@ class GuidanceSettings:
     ``confident_sigma`` sigma beyond its threshold (below it, the threshold alone)."""
     start_drift_fraction: float = 0.05
     start_trust_m: float = 15.0
+    bound_from_fixes: bool = True
     """Near a known start guidance bounds the 1-sigma by the first pose's plus this fraction of
-    the distance walked, over the first ``start_trust_m`` (0: off; see ``_start_std_m``)."""
+    the distance walked, over the first ``start_trust_m`` (0: off; see ``_start_std_m``); with
+    ``bound_from_fixes`` likewise from each later fix that tightens the bound (a pose its
+    estimator does not flag, std within turn_std_m): between matches (a room where the map
+    ends, a slow walker) the filter's std grows with time, the IMU's error with the distance."""
     confident_sigma: float = 2.0
     """During an uncertain episode (std at most ``uncertain_std_m``) the walker is still told
     off route or the wrong way, when the estimate is this many sigma beyond those thresholds:
@@ -358,7 +368,9 @@ class GuidanceSession:
         along, across = self._route_std_m(p)
         bound = self._start_std_m(p)
         self._std, self._std_across = min(along, bound), min(across, bound)
-        hard = not self._std <= self.settings.uncertain_std_m
+        # Lost by the estimator's own figure: no bound of guidance's (the std's growth between
+        # fixes) overrides an estimator that says it no longer knows where the walker is.
+        hard = not along <= self.settings.uncertain_std_m
         uncertain = self._uncertain_now(p, hard)
         out += self._watch_stop(p)
         if uncertain:
@@ -460,11 +472,12 @@ class GuidanceSession:
         return math.sqrt(max(2.0 * var_along, 0.0)), math.sqrt(max(2.0 * var_across, 0.0))
 
     def _start_std_m(self, p: GuidancePose) -> float:
-        """Guidance's own bound on the 1-sigma near a known start: the walker starts at a known
-        place (the first pose's std within turn_std_m), and over the first start_trust_m walked
-        the position is the IMU's displacement from there, whose error grows with the distance
-        walked (start_drift_fraction of it), not with time as a filter's process noise does
-        (a slow walker's filter std passes 0.5 m in seconds). inf when not applicable."""
+        """Guidance's own bound on the 1-sigma near a known start (or, ``bound_from_fixes``, the
+        last confirmed fix): the walker starts at a known place (the first pose's std within
+        turn_std_m), and over the first start_trust_m walked the position is the IMU's
+        displacement from there, whose error grows with the distance walked
+        (start_drift_fraction of it), not with time as a filter's process noise does (a slow
+        walker's filter std passes 0.5 m in seconds). inf when not applicable."""
         st = self.settings
         if self._prev_xy is None:
             self._prev_xy = p.xy_m
@@ -474,6 +487,12 @@ class GuidanceSession:
             self._walked_m += math.hypot(p.xy_m[0] - self._prev_xy[0],
                                          p.xy_m[1] - self._prev_xy[1])  # fmt: skip
             self._prev_xy = p.xy_m
+        fix = self._known_start
+        if (st.bound_from_fixes and not p.uncertain and 0.0 < p.position_std_m <= st.turn_std_m
+                and (fix is None or p.position_std_m
+                     < fix[2] + st.start_drift_fraction * self._walked_m)):  # fmt: skip
+            self._known_start = (p.xy_m[0], p.xy_m[1], p.position_std_m)  # a tighter fix
+            self._walked_m = 0.0
         if self._known_start is None or st.start_drift_fraction <= 0.0:
             return math.inf
         if self._walked_m > st.start_trust_m:
@@ -622,6 +641,15 @@ class GuidanceSession:
                     return self.settings.default_speed_mps
                 return math.hypot(x1 - x0, y1 - y0) / dt
         return self.settings.default_speed_mps
+
+    def _standing(self, hold_s: float) -> bool:
+        """Whether every position of the last ``hold_s`` is within 0.2 m of the newest (and
+        there are that many seconds of them)."""
+        h = self._hist
+        if not h or h[-1][0] - h[0][0] < hold_s:
+            return False
+        t1, x1, y1 = h[-1]
+        return all(math.hypot(x - x1, y - y1) <= 0.2 for t, x, y in h if t >= t1 - hold_s)
 
     def _motion_heading(self) -> float | None:
         """Direction of travel over the last metre and a half walked (None if standing)."""
@@ -1116,8 +1144,11 @@ class GuidanceSession:
                         valid=self._still(f.s_m - 1.0),
                     )
             elif (
-                f.kind == "arrival" and ahead + lag <= st.arrival_m and self._fits(st.arrival_std_m)
-            ):
+                f.kind == "arrival"
+                and (ahead + lag <= st.arrival_m
+                     or (ahead <= st.arrival_stopped_m and self._standing(st.arrival_stopped_s)))
+                and self._fits(st.arrival_std_m)
+            ):  # fmt: skip
                 self._arrived = True
                 self._queue = [q for q in self._queue if q.kind in ("uncertain",)]
                 name = self.destination_name
