@@ -90,6 +90,42 @@ def _cpu_s(pid: int, alone: bool = False) -> float:
     return total / os.sysconf("SC_CLK_TCK")
 
 
+def _kind(pid: int) -> str:
+    """What a server's process is, from its command line: "server", "compute" (an estimator
+    process), "rowwriter", "refiner" (a multiprocessing child) or "other"."""
+    try:
+        argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+    except OSError:
+        return "other"
+    if b"app.ingest.child" in argv:
+        i = argv.index(b"app.ingest.child") + 1
+        return argv[i].decode() if i < len(argv) and argv[i] else "other"
+    if any(a.startswith(b"--multiprocessing-fork") or b"multiprocessing" in a for a in argv):
+        return "refiner"
+    return "server" if b"uvicorn" in argv else "other"
+
+
+def _cpu_by_process(pid: int) -> dict[int, tuple[str, float]]:
+    """pid → (kind, user + system CPU seconds) of the server and each live descendant."""
+    out = {}
+    for p in _descendants(pid):
+        with contextlib.suppress(OSError):
+            fields = Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()
+            out[p] = (_kind(p), sum(int(f) for f in fields[11:13]) / os.sysconf("SC_CLK_TCK"))
+    return out
+
+
+def _cpu_split(before: list[dict[int, tuple[str, float]]],
+               after: list[dict[int, tuple[str, float]]]) -> dict[str, list[float]]:  # fmt: skip
+    """CPU seconds spent between ``before`` and ``after`` per kind of process, one entry per
+    process of that kind (an estimator process started meanwhile counts from 0)."""
+    out: dict[str, list[float]] = {}
+    for b, a in zip(before, after, strict=True):
+        for p, (kind, cpu) in sorted(a.items()):
+            out.setdefault(kind, []).append(cpu - b.get(p, (kind, 0.0))[1])
+    return out
+
+
 def _stage_totals(port: int) -> dict[str, tuple[float, float]]:
     """(sum of seconds, count) per ingest stage, from the server's /metrics."""
     with urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics", timeout=10) as r:
@@ -385,6 +421,7 @@ def run_bench(devices: int, seconds: float, seed: int = 1, show_log: bool = Fals
             load0 = os.getloadavg()[0]
             print("streaming: server pid " + ",".join(str(p.pid) for p in procs),
                   file=sys.stderr, flush=True)  # fmt: skip
+            split0 = [_cpu_by_process(p.pid) for p in procs]
             cpu0 = sum(_cpu_s(p.pid) for p in procs)
             main0 = sum(_cpu_s(p.pid, alone=True) for p in procs)
             t0, ccpu0 = time.monotonic(), time.process_time()
@@ -393,6 +430,7 @@ def run_bench(devices: int, seconds: float, seed: int = 1, show_log: bool = Fals
             cpu = sum(_cpu_s(p.pid) for p in procs) - cpu0
             main_cpu = sum(_cpu_s(p.pid, alone=True) for p in procs) - main0
             client_cpu = time.process_time() - ccpu0
+            split = _cpu_split(split0, [_cpu_by_process(p.pid) for p in procs])
             stages1 = _sum_stages(_stage_totals(p) for p in ports)
         finally:
             for p in procs:
@@ -435,6 +473,12 @@ def run_bench(devices: int, seconds: float, seed: int = 1, show_log: bool = Fals
         **check,
         "server_cpu_ms_per_batch": round(1000.0 * cpu / max(1.0, stored / 20), 3),
         "server_process_us_per_batch": round(1e6 * main_cpu / max(1.0, stored / 20), 1),
+        # CPU µs per stored 20-sample batch, per process (kind: one figure per process);
+        # "clients": this process, the simulated devices.
+        "cpu_us_per_batch": {
+            **{k: [round(1e6 * v / max(1.0, stored / 20), 1) for v in vs]
+               for k, vs in sorted(split.items())},
+            "clients": round(1e6 * client_cpu / max(1.0, stored / 20), 1)},
         "stage_mean_ms": {
             k: round(1000.0 * (v[0] - stages0.get(k, (0.0, 0.0))[0])
                      / max(1.0, v[1] - stages0.get(k, (0.0, 0.0))[1]), 2)
@@ -630,7 +674,7 @@ def main(argv: list[str] | None = None) -> int:
             rows.append(r)
             if args.json:
                 keys = ["devices", "samples_per_s", "p50_latency_ms", "p99_latency_ms",
-                        "cpu_percent", "lost_samples"]  # fmt: skip
+                        "cpu_percent", "lost_samples", "cpu_us_per_batch"]  # fmt: skip
                 if len(ks) > 1 or k > 1:
                     keys += ["instances", "database"]
                 if len(modes) > 1:
@@ -654,7 +698,8 @@ def main(argv: list[str] | None = None) -> int:
                       f"CPU {r['client_cpu_percent']} %; machine load {r['load_1min_start']} at "
                       f"the start, {r['load_1min']} at the end; server CPU "
                       f"{r['server_cpu_ms_per_batch']} ms per 20-sample batch; mean ms per "
-                      f"stage {r['stage_mean_ms']}{fused}", flush=True)  # fmt: skip
+                      f"stage {r['stage_mean_ms']}; CPU µs per batch by process "
+                      f"{r['cpu_us_per_batch']}{fused}", flush=True)  # fmt: skip
         if len(ks) > 1 and not args.json:
             base = next(r for r in rows if r["devices"] == n and r["instances"] == ks[0]
                         and r["mode"] == modes[0] and r["floor"] == floors[0])  # fmt: skip
