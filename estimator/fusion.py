@@ -217,6 +217,19 @@ class FusionSettings:
     34-38 % → 63-89 % of footfalls uncertain.)"""
     cost_std_m: float = 2.0
     """… plus this many metres per unit of the match's mean cost (the misfit), m."""
+    match_correlation_m: float = 0.0
+    """Consecutive matches' errors are correlated over this much walking, m: each fused match
+    counts as only the share min(1, Δ / L) of an independent one (Δ: the walking since the last
+    fused match; R divided by that share, ``_fuse_match``); 0: every match independent (the
+    default). See ``_overlap_share`` for the derivation. Not used, as measured on the tuning
+    seeds 7000+ (bench/calibration.py, R1-R3 x 4 and the scenarios): with this Q the std is
+    already pessimistic on the routes (RMS error/std 0.63/0.74/0.84), and L 2/4/8 m raise the
+    footfalls flagged from 38 % to 60/83/97 % and cut the turns guided from 55 to 44/23/4 of
+    58; with the distance-based Q of ``position``'s docstring, L 8 m leaves the mean error at
+    0.22/0.32/0.36 m (0.18/0.22/0.26 m without): the weaker corrections let the IMU's drift
+    through. The overlap is real; what it needs is a filter whose gain keeps every match and
+    whose covariance counts only the new part (the match error as a state, a Gauss-Markov in
+    the distance walked), not a larger R."""
     relock_matches: int = 2
     """While the filter is uncertain (std above ``uncertain_std_m``), fuse a match only once
     this many consecutive accepted matches agree (``_relocked``); 1: fuse each at once. On the
@@ -240,6 +253,14 @@ class FusionSettings:
     from 10-22 % to 17-58 % (the cane walkers most: they re-lock most often) and lowers the
     worst error shown as certain on 5 of the 12 walks, raising it on none (1.13 → 0.27 m
     on R1's cane walk)."""
+    relock_confirm_first: bool = False
+    """Also hold the flag after the first lock of a known start (the first match fused after the
+    start's first ``min_window_m``, the std having grown past ``uncertain_std_m`` from the
+    start's own); False: the first lock of a known start is taken as confirmed (the start
+    placed the filter, so its prior already rules out a look-alike beyond the gate). On the
+    tuning seeds 7000+ (bench/calibration.py) False guides 55 of 58 turns (53 with True),
+    flags 38 % of the footfalls (41 %), with the same 1.3 % of them over 0.5 m off unflagged
+    and the same worst unflagged error (1.61 m, a wrong-turn walk off the map)."""
     gate_relock_matches: int = 0
     """While the filter is uncertain (std above ``uncertain_std_m``): once this many consecutive
     accepted matches were gated out (``innovation_gate_sigma``) and agree with each other on
@@ -454,6 +475,7 @@ class FusedEstimator:
         self._relock: deque[tuple[float, float, float]] = deque()  # (d, s_m, direction)
         self._gated: deque[tuple[float, float, float]] = deque()  # gated run: (d, x, y)
         self._relock_at_m = math.nan  # matcher distance of an unconfirmed re-lock, m
+        self._fused_at_m = math.nan  # matcher distance of the last fused match, m
         self._counts = {"mts_samples": 0, "matches": 0, "accepted": 0, "fused": 0,
                         "gated": 0, "heading_updates": 0, "track_heading_updates": 0}  # fmt: skip
 
@@ -504,7 +526,7 @@ class FusedEstimator:
             "run": None if self._run is None else [self._run[0], self._run_t_end],
             "arc": self._arc, "yaw_corr": self._yaw_corr, "f_t": self._f_t,
             "track_yaw": self._track_yaw, "matched_pending": self._matched_pending,
-            "relock_at_m": self._relock_at_m,
+            "relock_at_m": self._relock_at_m, "fused_at_m": self._fused_at_m,
             "scale": self._scale, "dm": self._dm, "dm_d": self._dm_d,
             "counts": self._counts,
             "filter": None if self.filter is None else asdict(self.filter.settings),
@@ -660,6 +682,7 @@ class FusedEstimator:
         obj._dm_d = float(meta.get("dm_d", math.nan))
         obj._matched_pending = bool(meta["matched_pending"])
         obj._relock_at_m = float(meta.get("relock_at_m", math.nan))
+        obj._fused_at_m = float(meta.get("fused_at_m", math.nan))
         obj._counts = {k: int(v) for k, v in meta["counts"].items()}
         obj.matches = [_match_from_row(r, txt) for r, txt in zip(
             z["matches_num"], meta["matches_text"], strict=True)]  # fmt: skip
@@ -1025,19 +1048,41 @@ class FusedEstimator:
         else:
             self._gated.clear()
         relock = self.filter.position_std_m > st.uncertain_std_m
-        self.filter.update_general(z, R)  # Table 2 measurement update
+        first = not math.isfinite(self._fused_at_m) and self._known_start
+        # Gated above on the match's own R (its error's marginal); fused as its new part only.
+        self.filter.update_general(z, R / self._overlap_share(m))  # Table 2 measurement update
         self._counts["fused"] += 1
         if st.relock_confirm_m > 0.0:
             # A re-lock is confirmed by a match on a window disjoint from its own.
-            if relock:
+            if relock and not (first and not st.relock_confirm_first):
                 self._relock_at_m = m.distance_m
             elif m.distance_m >= self._relock_at_m + st.relock_confirm_m:
                 self._relock_at_m = math.nan
+        self._fused_at_m = m.distance_m
         self._matched_pending = True
         if st.track_heading:
             self._fit_track_heading(m, d)
         if st.map_heading and st.matcher.features == "oriented":
             self._heading_from_map(m)
+
+    def _overlap_share(self, m: Match) -> float:
+        """The share of an independent measurement that match ``m`` adds to the last fused one,
+        f = min(1, Δ / L) (Δ: the walking between them, L: ``match_correlation_m``).
+
+        A match's error is mostly what its window's field gets wrong (the map's placement and
+        misfit over the window, the walker's wander): a sum over the window's W metres. Two
+        matches Δ apart share W − Δ of it, so their errors correlate by ρ(Δ) = max(0, 1 − Δ/W)
+        (a moving average's triangle). A run of matches every Δ then carries, per metre walked,
+        the information of Σ_k ρ(kΔ) = W/Δ fewer independent ones (the effective sample size
+        n_eff = n / Σ ρ): fusing each with R/f, f = Δ/W, gives a filter that gains 1/R per
+        window walked, whatever the match rate, instead of (W/Δ)/R (16× at an 8 m window every
+        0.5 m: the std 4× too small). The first match after a gap of W or more is independent
+        (f = 1). L = W is the window's overlap alone; the survey's placement error is shared
+        over longer stretches still, which a larger L accounts for."""
+        L = self.settings.match_correlation_m
+        if not L > 0.0 or not math.isfinite(self._fused_at_m):
+            return 1.0
+        return min(1.0, max(m.distance_m - self._fused_at_m, 1e-3) / L)
 
     def _gate_overruled(self, m: Match) -> bool:
         """Whether a gated match ends a run of ``gate_relock_matches`` gated ones that agree

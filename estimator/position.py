@@ -37,6 +37,19 @@ before these settings restores to (FusionSettings.position says what the distanc
 Likewise the velocity bias is a bias of the ZUPT velocity, which is exactly zero at stance:
 A's −Δt (Table 2) acts only on a step that moves (Δs > 0): a walker standing still keeps the
 position (a learnt bias no longer walks it off), and with the time terms 0 its variance too.
+
+Table 2's bias is a random walk: its variance grows without bound, and a run of consistent
+innovations (the same look-alike place, a map placed off by the same amount) can teach it any
+value (0.6 m/s on a cane walk, which then ran the estimate 7 m off once the matches stopped).
+A ZUPT velocity's bias is small and does not persist (the drift removal of Eq. 13b restarts it
+every stride). With ``bias_correlation_m`` L_b > 0 it is a first-order Gauss–Markov process in
+the distance walked instead: per step that moves,
+
+    ḋ_b ← φ ḋ_b,  φ = exp(−Δs / L_b),  Q_bb += σ_b² (1 − φ²)
+
+(A's lower-right 1 becomes φ), so the bias's prior is N(0, σ_b²) whatever was walked
+(σ_b: ``bias_std_mps``), a learnt bias decays over L_b metres once the matches stop, and its
+displacement is bounded by σ_b L_b / v rather than growing with the time since the last fix.
 """
 
 from __future__ import annotations
@@ -69,6 +82,11 @@ class PositionFilterSettings:
     """σ_k: the walked displacement's relative length error: a variance (σ_k |w|)² along w."""
     bias_noise_m2ps2pm: float = 0.0
     """q_bs: variance added to the velocity bias per metre walked, (m/s)²/m per axis."""
+    bias_correlation_m: float = 0.0
+    """L_b: the velocity bias is a Gauss–Markov process decaying over this much walking, m (the
+    module docstring); 0: Table 2's random walk."""
+    bias_std_mps: float = 0.0
+    """σ_b: the Gauss–Markov bias's stationary 1-sigma, m/s (with ``bias_correlation_m``)."""
 
 
 class PositionFilter:
@@ -140,10 +158,12 @@ class PositionFilter:
         step = dt_s * u  # B u: the ZUPT displacement of this step
         ds = float(np.sqrt(np.sum(step * step)))  # distance walked in it, m
         dt_b = dt_s if ds > 0.0 else 0.0  # the bias acts while the foot moves (u = 0 at stance)
-        A = np.array([[1.0, -dt_b], [0.0, 1.0]])  # Table 2: A
+        phi, q_gm = _gauss_markov(st.bias_correlation_m, st.bias_std_mps, ds)
+        A = np.array([[1.0, -dt_b], [0.0, phi]])  # Table 2: A (φ: the Gauss–Markov bias)
         self.x[:, 0] = self.x[:, 0] - dt_b * self.x[:, 1] + step  # x⁻ = A x + B u
+        self.x[:, 1] = phi * self.x[:, 1]
         q_d = st.position_noise_m2ps * dt_s + st.position_noise_m2pm * ds
-        q_b = st.bias_noise_m2ps3 * dt_s + st.bias_noise_m2ps2pm * ds
+        q_b = st.bias_noise_m2ps3 * dt_s + st.bias_noise_m2ps2pm * ds + q_gm
         n = st.axes
         w1 = self.walked_m + step
         Q = np.kron(np.eye(n), np.diag([q_d, q_b]))
@@ -193,7 +213,8 @@ class PositionFilter:
         st = self.settings
         noise = np.array([st.position_noise_m2ps, st.position_noise_m2pm, st.bias_noise_m2ps3,
                           st.bias_noise_m2ps2pm, st.heading_error_std_rad**2,
-                          st.scale_error_std**2])  # fmt: skip
+                          st.scale_error_std**2, st.bias_correlation_m,
+                          st.bias_std_mps])  # fmt: skip
         last = _predict_track(self.x, self.C, self.walked_m, t, tr, float(t0_s), tr0, rot, noise,
                               pos, std)  # fmt: skip
         return pos, std, last
@@ -238,6 +259,16 @@ class PositionFilter:
 
 
 @jit
+def _gauss_markov(length_m: float, std_mps: float, ds_m: float) -> tuple[float, float]:
+    """φ = exp(−Δs / L_b) and the variance σ_b² (1 − φ²) the bias gains over a step of Δs m
+    (the module docstring); (1, 0) with L_b = 0 (Table 2's random walk)."""
+    if not length_m > 0.0 or ds_m <= 0.0:
+        return 1.0, 0.0
+    phi = math.exp(-ds_m / length_m)
+    return phi, std_mps * std_mps * (1.0 - phi * phi)
+
+
+@jit
 def _predict_track(
     x: FloatArray,
     C: FloatArray,
@@ -252,9 +283,10 @@ def _predict_track(
     std_out: FloatArray,
 ) -> int:
     """:meth:`PositionFilter.predict_track`'s loop; x (axes, 2), C (2 axes)² and walked (axes,)
-    in place. ``noise``: q_t, q_s, q_bt, q_bs, σ_ψ², σ_k² (the module docstring's Q)."""
+    in place. ``noise``: q_t, q_s, q_bt, q_bs, σ_ψ², σ_k², L_b, σ_b (the module docstring's Q)."""
     n = x.shape[0]
     q_t, q_s, q_bt, q_bs, v_psi, v_k = noise[0], noise[1], noise[2], noise[3], noise[4], noise[5]
+    l_b, s_b = noise[6], noise[7]
     prev = track0.copy()
     d = np.empty(n)
     step = np.empty(n)
@@ -275,17 +307,21 @@ def _predict_track(
                 ss += step[a] * step[a]
             ds = math.sqrt(ss)  # distance walked in the step, m
             dt_b = dt if ds > 0.0 else 0.0  # the bias acts while the foot moves
+            phi, q_gm = _gauss_markov(l_b, s_b, ds)
             for a in range(n):
                 x[a, 0] = x[a, 0] - dt_b * x[a, 1] + step[a]  # x⁻ = A x + B u (Table 2)
-            # P⁻ = A P Aᵀ + Q per 2×2 block: A = [[1, −Δt], [0, 1]] on the rows, then the columns.
+                x[a, 1] = phi * x[a, 1]
+            # P⁻ = A P Aᵀ + Q per 2×2 block: A = [[1, −Δt], [0, φ]] on the rows, then the columns.
             for i in range(0, 2 * n, 2):
                 for k in range(2 * n):
                     C[i, k] = C[i, k] - dt_b * C[i + 1, k]
+                    C[i + 1, k] = phi * C[i + 1, k]
             for k in range(0, 2 * n, 2):
                 for i in range(2 * n):
                     C[i, k] = C[i, k] - dt_b * C[i, k + 1]
+                    C[i, k + 1] = phi * C[i, k + 1]
             q_d = q_t * dt + q_s * ds
-            q_b = q_bt * dt + q_bs * ds
+            q_b = q_bt * dt + q_bs * ds + q_gm
             for a in range(n):
                 w1[a] = walked[a] + step[a]
             # Q's walked term V(w + δ) − V(w), V(w) = σ_ψ² (J w)(J w)ᵀ + σ_k² w wᵀ, as predict()

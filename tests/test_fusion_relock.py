@@ -139,7 +139,7 @@ def _fuse_where_the_filter_is(fe: FusedEstimator, d_m: float, s_m: float) -> Non
 
 
 def test_a_relock_stays_unconfirmed_until_a_match_a_window_later() -> None:
-    fe = _estimator(relock_matches=1, relock_confirm_m=8.0)
+    fe = _estimator(relock_matches=1, relock_confirm_m=8.0, relock_confirm_first=True)
     assert fe.map is not None
     _make_uncertain(fe)
     _fuse_where_the_filter_is(fe, 10.0, 20.0)
@@ -158,3 +158,26 @@ def test_a_relock_stays_unconfirmed_until_a_match_a_window_later() -> None:
     _make_uncertain(off)
     _fuse_where_the_filter_is(off, 10.0, 20.0)
     assert math.isnan(off._relock_at_m)
+
+
+def test_the_first_lock_of_a_known_start_is_not_held_but_a_later_relock_is() -> None:
+    """``relock_confirm_first`` False (the default): the first match fused after a known start
+    is taken as confirmed (the start placed the filter); a re-lock after it is held as before,
+    also after a snapshot."""
+    fe = _estimator(relock_matches=1, relock_confirm_m=8.0)
+    assert not fe.settings.relock_confirm_first
+    _make_uncertain(fe)
+    _fuse_where_the_filter_is(fe, 10.0, 20.0)
+    assert fe._counts["fused"] == 1 and math.isnan(fe._relock_at_m)
+    fe = FusedEstimator.restore(fe.snapshot())  # the last fused match's distance is kept
+    assert fe._fused_at_m == 10.0
+    _make_uncertain(fe)
+    _fuse_where_the_filter_is(fe, 30.0, 40.0)
+    assert fe._relock_at_m == 30.0
+    # An unknown start's first lock is never a known start's.
+    mmap = short_map()
+    un = FusedEstimator(replace(FusionSettings(), relock_matches=1), mmap, None, None)
+    un._place(mmap.xy_at(200.0), 0.0)
+    _make_uncertain(un)
+    _fuse_where_the_filter_is(un, 10.0, 20.0)
+    assert un._relock_at_m == 10.0

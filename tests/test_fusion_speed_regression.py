@@ -40,7 +40,9 @@ def test_predict_track_equals_predict_row_by_row(seed: int, n: int, coupled: boo
                                position_noise_m2pm=float(rng.uniform(0, 0.05)),
                                bias_noise_m2ps2pm=float(rng.uniform(0, 1e-3)),
                                heading_error_std_rad=float(rng.uniform(0, 0.2)),
-                               scale_error_std=float(rng.uniform(0, 0.1)))  # fmt: skip
+                               scale_error_std=float(rng.uniform(0, 0.1)),
+                               bias_correlation_m=float(rng.choice([0.0, rng.uniform(0.2, 20)])),
+                               bias_std_mps=float(rng.uniform(0, 0.1)))  # fmt: skip
     a, b = PositionFilter(s, rng.normal(size=2)), PositionFilter(s, rng.normal(size=2))
     b.x = a.x.copy()
     a.walked_m = rng.normal(size=2)  # walked since a fix before this track (Q's V(w) term)

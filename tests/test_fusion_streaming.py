@@ -102,7 +102,13 @@ def test_streaming_equals_batch_and_snapshot_restores() -> None:
                          initial_pose(w)).run(w.samples, chunk=100_000)  # fmt: skip
     np.testing.assert_allclose(off.position_m, batch.position_m, atol=0)  # the flag alone
     np.testing.assert_array_equal(off.uncertain, ~(off.position_std_m <= th))
-    assert np.sum(batch.uncertain) > np.sum(off.uncertain)  # a re-lock held back here
+    assert np.all(batch.uncertain[off.uncertain])
+    # This walk's one re-lock is its first lock, which a known start takes as confirmed
+    # (``relock_confirm_first`` False); held, it is flagged for a window more.
+    held = FusedEstimator(replace(FusionSettings(), relock_confirm_first=True), mm, cal,
+                          initial_pose(w)).run(w.samples, chunk=100_000)  # fmt: skip
+    np.testing.assert_allclose(held.position_m, batch.position_m, atol=0)
+    assert np.sum(held.uncertain) > np.sum(batch.uncertain)
     gaps = ~batch.matched[1:]
     assert np.all(np.diff(batch.position_std_m)[gaps] >= -1e-12)
 

@@ -91,3 +91,30 @@ def test_the_bias_acts_only_on_steps_that_move() -> None:
     np.testing.assert_allclose(f.position_m, [0.5 - 0.05, 0.0])
     f.predict(np.zeros(2), 0.5)  # stance
     np.testing.assert_allclose(f.position_m, [0.5 - 0.05, 0.0])
+
+
+def test_a_gauss_markov_bias_stays_bounded_and_decays_with_the_distance_walked() -> None:
+    """``bias_correlation_m`` L_b, ``bias_std_mps`` σ_b: per step that moves, ḋ_b ← φ ḋ_b and
+    P_bb ← φ² P_bb + σ_b² (1 − φ²), φ = exp(−Δs / L_b); standing still changes neither."""
+    s = replace(DISTANCE_ONLY, bias_correlation_m=5.0, bias_std_mps=0.03,
+                initial_bias_std_mps=0.2)  # fmt: skip
+    f = PositionFilter(s, np.zeros(2))
+    f.x[:, 1] = [0.4, -0.2]
+    for _ in range(200):  # stance: nothing moves, nothing decays
+        f.predict(np.zeros(2), 0.01)
+    np.testing.assert_array_equal(f.velocity_bias_mps, [0.4, -0.2])
+    for _ in range(1000):  # 10 m along x at 1 m/s
+        f.predict(np.array([1.0, 0.0]), 0.01)
+    phi = math.exp(-10.0 / 5.0)
+    np.testing.assert_allclose(f.velocity_bias_mps, phi * np.array([0.4, -0.2]), rtol=1e-9)
+    want = phi**2 * 0.2**2 + 0.03**2 * (1.0 - phi**2)
+    np.testing.assert_allclose(f.P[:, 1, 1], [want, want], rtol=1e-9)
+    for _ in range(20000):  # 200 m more: the prior's variance, whatever was learnt before
+        f.predict(np.array([0.0, 1.0]), 0.01)
+    np.testing.assert_allclose(f.P[:, 1, 1], [0.03**2, 0.03**2], rtol=1e-6)
+    # Off (L_b = 0): Table 2's random walk, the bias kept.
+    g = PositionFilter(DISTANCE_ONLY, np.zeros(2))
+    g.x[:, 1] = [0.4, -0.2]
+    for _ in range(100):
+        g.predict(np.array([1.0, 0.0]), 0.01)
+    np.testing.assert_array_equal(g.velocity_bias_mps, [0.4, -0.2])
