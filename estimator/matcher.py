@@ -104,6 +104,21 @@ class MatcherSettings:
     up to 12 % on the simulated walks; over a rigid 8 m window that is up to 1 m of misfit
     at its start, enough to refuse every match. One uniform stretch per window gives a
     look-alike place far less freedom than free warping (``band_m``). (1.0,): off."""
+    corner_radius_m: float = 1.0
+    """With a prior (:meth:`set_prior`): the window's walked distances are turned into map arc
+    as for a walker who rounds the map's corners on a circle of this radius (a walker rounds
+    a corridor corner on about 1 m, as the simulator's do), before the scales are tried
+    (``_corner_warp``); 0: off (a walked metre is a metre of map)."""
+    corner_max_turn_deg: float = 135.0
+    """Turns sharper than this are walked to the node and back, not rounded."""
+    scale_std: float = 0.03
+    """With a prior (:meth:`set_prior`) and several ``scales``: the 1-sigma of the window's
+    distance scale about 1 (the caller's distance already carries its own fitted scale), a
+    prior over the scales; the likelihood of each place is then summed over the scales, each
+    weighted by its fit and this prior, instead of taken from the best-fitting scale alone.
+    The field pins the window's middle best, so a scale k wrong by δ moves the fitted end by
+    about δ · ``window_m`` / 2, and on a straight corridor the fit's pick of k (among scales
+    0.03 apart) is noisier than the distance it corrects. 0: the best scale alone."""
     respect_segments: bool = False
     """Treat the map's segments (``MagneticMap.segment``: stretches of a survey joined end to
     end, not adjoining in space) as separate: no alignment crosses from one to the next, and a
@@ -177,6 +192,7 @@ class MapMatcher:
         seg = np.asarray(magnetic_map.segment)
         cuts = np.flatnonzero(np.diff(seg) != 0) + 1
         self._seg_bounds = np.concatenate([[0], cuts, [len(magnetic_map)]]).astype(np.int64)
+        self._warp = self._corner_warp() if settings.corner_radius_m > 0.0 else None
         self.reset()
 
     def reset(self) -> None:
@@ -281,6 +297,83 @@ class MapMatcher:
         self._last = Match(float(distance_m), i, float(self.map.s_m[int(i)]), self.map.xy_at(i),
                            direction, 0.0, 1.0, "seed", True, "")  # fmt: skip
 
+    def _corner_warp(self) -> tuple[FloatArray, FloatArray]:
+        """(map arc s, walked distance w) at knots, both increasing: the distance a walker
+        covers along the map who rounds each of its corners on a circle of
+        ``corner_radius_m`` (tangent to both legs, the radius cut down where a leg is short,
+        as a walker would; turns sharper than ``corner_max_turn_deg`` are walked to the node,
+        not rounded), against the map arc of his place, the nearest point of the map's line
+        (how a survey places the field: ``estimator.survey``). Through a corner of turn θ the
+        walker covers r·θ while his place runs 2·r·tan(θ/2) along the map, jumping ahead at
+        the bisector: a window over a 90° corner holds 0.43 m more map than walking (5 % of
+        8 m), the place found 0.2 m behind without this."""
+        st = self.settings
+        mp = self.map
+        xy = mp.position_m[:, :2]
+        r_max = st.corner_radius_m
+        s_k: list[float] = [float(mp.s_m[0])]
+        w_k: list[float] = [0.0]
+
+        def go(s_to: float) -> None:  # straight on to map arc s_to
+            if s_to > s_k[-1]:
+                w_k.append(w_k[-1] + s_to - s_k[-1])
+                s_k.append(s_to)
+
+        for a, b in zip(self._seg_bounds[:-1].tolist(), self._seg_bounds[1:].tolist(),
+                        strict=True):  # fmt: skip
+            go(float(mp.s_m[a]))
+            if b - a < 3:
+                go(float(mp.s_m[b - 1]))
+                continue
+            step = np.diff(xy[a:b], axis=0)
+            head = np.unwrap(np.arctan2(step[:, 1], step[:, 0]))
+            turn = np.diff(head)  # at samples a+1 … b−2
+            where = np.flatnonzero(np.abs(turn) > 1e-3)
+            # Adjacent turning samples are one vertex (it lies between samples); a longer
+            # run of them is a curve of the map's line, which the walker follows, not a corner.
+            groups = np.split(where, np.flatnonzero(np.diff(where) > 1) + 1) if where.size else []
+            verts: list[tuple[float, float]] = []
+            for g in groups:
+                if g.size > 2:
+                    continue
+                th = float(np.sum(turn[g]))
+                sv = float(np.average(mp.s_m[a + 1 + g], weights=np.abs(turn[g])))
+                verts.append((sv, abs(th)))
+            for j, (sv, th) in enumerate(verts):
+                if th < 1e-3 or th > math.radians(st.corner_max_turn_deg):
+                    continue
+                prev_s = verts[j - 1][0] if j > 0 else float(mp.s_m[a])
+                next_s = verts[j + 1][0] if j + 1 < len(verts) else float(mp.s_m[b - 1])
+                lim = 0.45 * min(sv - prev_s, next_s - sv)
+                tan_half = math.tan(0.5 * th)
+                r = min(r_max, lim / max(tan_half, 1e-9))
+                dd = r * tan_half
+                if r <= 0.0 or sv - dd < s_k[-1]:
+                    continue
+                go(sv - dd)
+                w0 = w_k[-1]
+                for phi in np.linspace(0.0, 0.5 * th, 9)[1:]:  # the first leg's half
+                    s_k.append(sv - dd + r * math.sin(phi))
+                    w_k.append(w0 + r * phi)
+                for phi in np.linspace(0.5 * th, th, 9):  # past the bisector, the second leg
+                    s_k.append(sv + dd - r * math.sin(th - phi))
+                    w_k.append(w0 + r * phi + (1e-6 if phi == 0.5 * th else 0.0))
+            go(float(mp.s_m[b - 1]))
+        return np.array(s_k), np.array(w_k)
+
+    def _map_arc_back(self, walked: FloatArray, index: float, direction: int) -> FloatArray:
+        """Walked distances before the window's end (≤ 0, m) → the map arc before the end
+        (≤ 0, m, in the walking direction) of a walker at map index ``index`` walking
+        ``direction`` who rounds the map's corners (``_corner_warp``)."""
+        assert self._warp is not None
+        s_k, w_k = self._warp
+        i = min(max(float(index), 0.0), len(self.map) - 1.0)
+        s_end = float(np.interp(i, np.arange(len(self.map)), self.map.s_m))
+        w_end = float(np.interp(s_end, s_k, w_k))
+        s = np.interp(w_end + direction * walked, w_k, s_k)
+        out: FloatArray = direction * (s - s_end)
+        return out
+
     def _align(self, q: FloatArray, window: tuple[int, int], excl: int) -> DtwMatch:
         st = self.settings
         if st.band_m is None:
@@ -329,10 +422,14 @@ class MapMatcher:
         out: NDArray[np.bool_] = d > self.settings.exclusion_m
         return out
 
-    def _queries(self, d: float) -> list[tuple[float, FloatArray]]:
+    def _queries(
+        self, d: float, place: tuple[float, int] | None = None
+    ) -> list[tuple[float, FloatArray]]:
         """The window resampled at the map's spacing, once per distance scale (``scales``,
         nearest 1 first): (scale, query (n, K)), all of the window's n samples at scale 1; a
-        scale the kept walk is too short for is left out (but the first)."""
+        scale the kept walk is too short for is left out (but the first). ``place`` (map
+        index, direction) of the window's end, with ``corner_radius_m``: the walked distances
+        are turned into the map arcs a walker rounding the map's corners covers (``_warp``)."""
         st = self.settings
         sp = self.map.spacing_m
         dist = np.fromiter(self._d, float)
@@ -340,7 +437,10 @@ class MapMatcher:
         n = int(round((d - max(dist[0], d - st.window_m)) / sp)) + 1
         out: list[tuple[float, FloatArray]] = []
         for k in sorted(st.scales, key=lambda v: abs(v - 1.0)):
-            _, q = resample_by_distance(d + k * (dist - d), f, sp)  # stretched about the end
+            walked = k * (dist - d)  # stretched about the end, ≤ 0
+            if place is not None and self._warp is not None:
+                walked = self._map_arc_back(walked, *place)
+            _, q = resample_by_distance(d + walked, f, sp)
             if not out or q.shape[0] >= n:
                 out.append((k, q[-n:] if q.shape[0] > 1 else q))
         return out
@@ -372,7 +472,7 @@ class MapMatcher:
         and the window's mean residual for the offset (None: not learnt from this one)."""
         st = self.settings
         sp = self.map.spacing_m
-        queries = self._queries(d)
+        queries = self._queries(d, (pred, direction))
         n = queries[0][1].shape[0]
         M = len(self.map)
         sig = std_m / sp
@@ -398,11 +498,15 @@ class MapMatcher:
         ok = np.isfinite(prof) & (place >= s_lo) & (place <= s_hi - 1)
         if not np.any(ok):
             return self._refused(d, pred, direction, "prior: no alignment"), None
-        prof, place = prof[ok], place[ok]
-        dmin = float(prof.min())
+        dmin = float(prof[ok].min())
         c_hat = max(dmin / n, 1e-3)
         L = max(st.correlation_m / sp, 1.0)
-        logp = -(prof - dmin) / (2.0 * c_hat * L) - 0.5 * ((place - pred) / sig) ** 2
+        if st.scale_std > 0.0 and len(fits) > 1:
+            loglik = self._scale_marginal([(f[0].profile[ok], f[1]) for f in fits], dmin, c_hat * L)
+        else:
+            loglik = -(prof[ok] - dmin) / (2.0 * c_hat * L)
+        place = place[ok]
+        logp = loglik - 0.5 * ((place - pred) / sig) ** 2
         w = np.exp(logp - logp.max())
         w /= w.sum()
         mu = float(np.sum(w * place))
@@ -435,6 +539,22 @@ class MapMatcher:
             reason=reason, std_m=math.sqrt(r2) * sp, scale=scale,
         )  # fmt: skip
         return m, res
+
+    def _scale_marginal(
+        self, fits: list[tuple[FloatArray, float]], dmin: float, cl: float
+    ) -> FloatArray:
+        """The log-likelihood of each window end summed over the distance scales tried
+        (``scale_std``): per scale k its cost profile D_k(b) as the likelihood
+        −(D_k(b) − D_min) / (2 ĉ L), times the prior N(k; 1, ``scale_std``²)."""
+        profs = np.array([p for p, _ in fits])  # (scales, ends)
+        ks = np.array([k for _, k in fits])
+        logk = -0.5 * ((ks - 1.0) / self.settings.scale_std) ** 2
+        ll = np.where(np.isfinite(profs), -(profs - dmin) / (2.0 * cl), -np.inf) + logk[:, None]
+        top = ll.max(axis=0)
+        safe = np.where(np.isfinite(top), top, 0.0)
+        with np.errstate(divide="ignore"):
+            out: FloatArray = safe + np.log(np.sum(np.exp(ll - safe), axis=0))
+        return out
 
     def _refused(self, d: float, pred: float, direction: int, reason: str) -> Match:
         i = min(max(pred, 0.0), len(self.map) - 1.0)
