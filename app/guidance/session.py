@@ -326,6 +326,12 @@ class GuidanceSession:
         self._known_start: tuple[float, float, float] | None = None
         """(x, y, std) of the first pose when it was known (std within turn_std_m)."""
         self._walked_m = 0.0
+        self._fix: float | None = None
+        """The std of the last fix (bound_from_fixes), m, and the distance walked since."""
+        self._fix_walked_m = 0.0
+        self._std_stop = 0.0
+        """The 1-sigma the arrival and a floor change are judged by (bounded from the last fix)."""
+        self._need_stop = False
         self._prev_xy: tuple[float, float] | None = None
         self.messages: list[GuidanceMessage] = []
         """Every message given so far (the session's transcript)."""
@@ -366,8 +372,9 @@ class GuidanceSession:
         if travel is not None:
             self._last_travel = (p.t_s, travel)
         along, across = self._route_std_m(p)
-        bound = self._start_std_m(p)
+        bound, fix_bound = self._start_std_m(p)
         self._std, self._std_across = min(along, bound), min(across, bound)
+        self._std_stop = min(self._std, fix_bound)
         # Lost by the estimator's own figure: no bound of guidance's (the std's growth between
         # fixes) overrides an estimator that says it no longer knows where the walker is.
         hard = not along <= self.settings.uncertain_std_m
@@ -386,14 +393,16 @@ class GuidanceSession:
             if self.route is not None and not self._arrived:
                 self._s, self._d = self._project(widen=self._lost)
                 self._s_max = self._s
-                # At a turn, the turn instruction itself is what to hear (said as it falls due,
-                # below); a "position found, in 1 metre ..." first would outlast the turn. Found
-                # off the route, the off-route warning (below) is what to hear, not "walk on".
+                # At a turn (or the arrival), the turn instruction itself is what to hear (said
+                # as it falls due, below); a "position found, in 1 metre ..." first would outlast
+                # it. Found off the route, the off-route warning (below) is what to hear.
                 nxt = self._next_action_feature()
                 near = self.settings.turn_now_m + 1.5 * max(self._speed(), 0.5)
                 on_route = self._d <= self.settings.off_route_m
                 if on_route and (
-                    nxt is None or nxt[1].kind != "turn" or nxt[1].s_m - self._s > near
+                    nxt is None
+                    or nxt[1].kind not in ("turn", "arrival")
+                    or nxt[1].s_m - self._s > near
                 ):
                     self._say("resume", Priority.URGENT, lambda: self._phrase_resume(),
                               key=("resume", self._order))  # fmt: skip
@@ -424,9 +433,10 @@ class GuidanceSession:
         # is never stricter than the estimator; a flagged one is judged by its std against
         # what is due (no std given: the flag alone decides).
         self._flagged = p.uncertain
-        over = p.uncertain and not 0.0 < self._std <= need
+        std = self._std_stop if self._need_stop else self._std
+        over = p.uncertain and not 0.0 < std <= need
         clear = st.uncertain_clear_ratio * min(need, st.approach_std_m)
-        ok = not p.uncertain or 0.0 < self._std <= clear
+        ok = not p.uncertain or 0.0 < std <= clear
         if over:
             self._over_since = p.t_s if self._over_since is None else self._over_since
         else:
@@ -440,7 +450,7 @@ class GuidanceSession:
             return True
         if self._uncertain.active:
             at_point = need in (st.turn_std_m, st.arrival_std_m) and need < st.uncertain_std_m
-            if at_point and self._fits(st.point_clear_ratio * need):
+            if at_point and self._fits(st.point_clear_ratio * need, self._need_stop):
                 return False
             return self._ok_since is None or p.t_s - self._ok_since < st.uncertain_clear_s
         since = self._over_since
@@ -471,34 +481,41 @@ class GuidanceSession:
         var_across = c[0] * ty * ty - 2.0 * c[1] * tx * ty + c[2] * tx * tx  # nᵀ P n, n = Jt
         return math.sqrt(max(2.0 * var_along, 0.0)), math.sqrt(max(2.0 * var_across, 0.0))
 
-    def _start_std_m(self, p: GuidancePose) -> float:
+    def _start_std_m(self, p: GuidancePose) -> tuple[float, float]:
         """Guidance's own bound on the 1-sigma near a known start (or, ``bound_from_fixes``, the
         last confirmed fix): the walker starts at a known place (the first pose's std within
         turn_std_m), and over the first start_trust_m walked the position is the IMU's
         displacement from there, whose error grows with the distance walked
         (start_drift_fraction of it), not with time as a filter's process noise does (a slow
-        walker's filter std passes 0.5 m in seconds). inf when not applicable."""
+        walker's filter std passes 0.5 m in seconds). inf when not applicable. Returns that and
+        the bound from the last fix, which only the arrival and a floor change are judged by:
+        the IMU also misses steps (a slow walker's), so an estimate left behind at a turn would
+        say it late; at the arrival the walker stops, and late is not wrong."""
         st = self.settings
         if self._prev_xy is None:
             self._prev_xy = p.xy_m
             if 0.0 < p.position_std_m <= st.turn_std_m:
                 self._known_start = (p.xy_m[0], p.xy_m[1], p.position_std_m)
         else:
-            self._walked_m += math.hypot(p.xy_m[0] - self._prev_xy[0],
-                                         p.xy_m[1] - self._prev_xy[1])  # fmt: skip
+            step = math.hypot(p.xy_m[0] - self._prev_xy[0], p.xy_m[1] - self._prev_xy[1])
+            self._walked_m += step
+            self._fix_walked_m += step
             self._prev_xy = p.xy_m
-        fix = self._known_start
+        fix, k = self._fix, st.start_drift_fraction
         if (st.bound_from_fixes and not p.uncertain and 0.0 < p.position_std_m <= st.turn_std_m
-                and (fix is None or p.position_std_m
-                     < fix[2] + st.start_drift_fraction * self._walked_m)):  # fmt: skip
-            self._known_start = (p.xy_m[0], p.xy_m[1], p.position_std_m)  # a tighter fix
-            self._walked_m = 0.0
-        if self._known_start is None or st.start_drift_fraction <= 0.0:
-            return math.inf
+                and (fix is None or p.position_std_m < fix + k * self._fix_walked_m)):  # fmt: skip
+            self._fix, self._fix_walked_m = p.position_std_m, 0.0  # a tighter fix
+        if self._fix is not None and self._fix_walked_m > st.start_trust_m:
+            self._fix = None
+        fix_bound = (
+            math.inf if self._fix is None or k <= 0.0 else self._fix + k * self._fix_walked_m
+        )
+        if self._known_start is None or k <= 0.0:
+            return math.inf, fix_bound
         if self._walked_m > st.start_trust_m:
             self._known_start = None  # from here on the estimator's own std
-            return math.inf
-        return self._known_start[2] + st.start_drift_fraction * self._walked_m
+            return math.inf, fix_bound
+        return self._known_start[2] + k * self._walked_m, fix_bound
 
     def _need_std_m(self) -> float:
         """Guidance's tolerance (largest 1-sigma, m) for what is due next: ``turn_std_m`` when
@@ -506,7 +523,7 @@ class GuidanceSession:
         point_lead_s of falling due, ``approach_std_m`` near a turn warning or before the start,
         else ``uncertain_std_m``. Sets ``_point_now`` when a point instruction is due now."""
         st = self.settings
-        self._point_now = False
+        self._point_now = self._need_stop = False
         if self.route is None or not self._started:
             return st.approach_std_m
         if self._arrived or self._waiting_level is not None:
@@ -521,6 +538,7 @@ class GuidanceSession:
                 continue
             self._point_now = ahead <= st.turn_now_m
             if ahead <= st.turn_now_m + v * st.point_lead_s:
+                self._need_stop = f.kind != "turn"
                 return st.turn_std_m if f.kind == "turn" else st.arrival_std_m
             warned = f.kind != "turn" or self._rkey("approach", i) in self._told
             if not warned and ahead <= st.approach_max_m + v * st.point_lead_s:
@@ -561,7 +579,8 @@ class GuidanceSession:
         return {"leg": float(self._leg_i), "s_m": self._s, "s_max_m": self._s_max,
                 "lateral_m": self._d, "speed_mps": self._speed(),
                 "remaining_m": self._remaining(), "reroutes": float(self.reroutes),
-                "arrived": float(self._arrived), "need_std_m": self._need, "std_m": self._std,
+                "arrived": float(self._arrived), "need_std_m": self._need,
+                "std_m": self._std_stop if self._need_stop else self._std,
                 "across_std_m": self._std_across,
                 "uncertain": float(self._uncertain.active)}  # fmt: skip
 
@@ -1127,7 +1146,7 @@ class GuidanceSession:
                     valid=self._still(f.s_m + 3.0),
                 )
             elif f.kind == "transition":
-                if ahead <= st.arrival_m and self._fits(st.arrival_std_m):
+                if ahead <= st.arrival_m and self._fits(st.arrival_std_m, stop=True):
                     self._waiting_level = f.to_level
                     self._say(
                         "transition",
@@ -1147,7 +1166,7 @@ class GuidanceSession:
                 f.kind == "arrival"
                 and (ahead + lag <= st.arrival_m
                      or (ahead <= st.arrival_stopped_m and self._standing(st.arrival_stopped_s)))
-                and self._fits(st.arrival_std_m)
+                and self._fits(st.arrival_std_m, stop=True)
             ):  # fmt: skip
                 self._arrived = True
                 self._queue = [q for q in self._queue if q.kind in ("uncertain",)]
@@ -1388,10 +1407,11 @@ class GuidanceSession:
         self._queue.append(_Intent(key, kind, priority, render, valid or (lambda: True),
                                    self._order, self._tolerance_m(kind)))  # fmt: skip
 
-    def _fits(self, tolerance_m: float) -> bool:
+    def _fits(self, tolerance_m: float, stop: bool = False) -> bool:
         """Whether the current pose is good enough for something of this tolerance: not
-        flagged by its estimator, or flagged with a std within ``tolerance_m``."""
-        return not self._flagged or 0.0 < self._std <= tolerance_m
+        flagged by its estimator, or flagged with a std within ``tolerance_m`` (``stop``: the
+        arrival's or a floor change's, bounded from the last fix)."""
+        return not self._flagged or 0.0 < (self._std_stop if stop else self._std) <= tolerance_m
 
     def _tolerance_m(self, kind: InstructionKind) -> float:
         """The largest 1-sigma with which a message of ``kind`` is said: a point instruction
@@ -1437,7 +1457,7 @@ class GuidanceSession:
         self._queue = [q for q in self._queue if q.valid() and q.key not in self._told]
         v = max(self._speed(), 0.5)
         for q in sorted(self._queue, key=lambda q: (-q.priority, q.order)):
-            if not self._fits(q.max_std_m):
+            if not self._fits(q.max_std_m, q.kind in ("arrival", "transition")):
                 continue  # not while the position is this uncertain; it waits while valid
             text, dist, direction, details = q.render()
             dur = speech_duration_s(
