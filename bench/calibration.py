@@ -73,7 +73,17 @@ def _one(args: tuple[str, str, int, str, list[str]]) -> dict[str, Any]:
     sw = list(sel)[trial]
     w = sw.walk
     fe = FusedEstimator(st, sw.map, device_calibration(w), initial_pose(w))
+    fused: list[tuple[float, np.ndarray, np.ndarray]] = []  # (t, z, R) of every fused match
+    if fe.filter is not None:
+        upd = fe.filter.update_general
+
+        def record(z: np.ndarray, R: np.ndarray) -> np.ndarray:
+            fused.append((fe._f_t, np.array(z, dtype=float), np.array(R, dtype=float)))
+            return upd(z, R)
+
+        fe.filter.update_general = record  # type: ignore[method-assign, assignment]
     out = fe.run(w.samples)
+    along, cross = _match_errors(w, fused)
     idx = np.clip(w.truth.footfall_index.astype(np.int64), 0, len(out) - 1)
     e = np.linalg.norm(out.position_m[idx, :2] - w.truth.footfall_xyz_m[:, :2], axis=1)
     std = out.position_std_m[idx]
@@ -87,8 +97,37 @@ def _one(args: tuple[str, str, int, str, list[str]]) -> dict[str, Any]:
             "std": std.tolist(), "unc": unc.tolist(),
             "turns": len(g.turns), "guided": sum(t.guided for t in g.turns),
             "bars_met": g.bars_met, "passed": g.passed, "wrong": len(g.wrong),
+            "along": along, "cross": cross,
             "bias_max_mps": float(np.max(np.abs(fe.filter.velocity_bias_mps)))
             if fe.filter is not None else float("nan")}  # fmt: skip
+
+
+def _match_errors(w: Any, fused: list[tuple[float, np.ndarray, np.ndarray]]
+                  ) -> tuple[list[list[float]], list[list[float]]]:  # fmt: skip
+    """Each fused match's error against the true foot at its time, along and across its R's
+    axes (R's smaller and larger eigenvectors), with R's 1-sigma on each: [error, sigma]."""
+    t = w.samples.t_s
+    along, cross = [], []
+    for tm, z, R in fused:
+        i = min(int(np.searchsorted(t, tm)), len(t) - 1)
+        e = z - w.truth.position_m[i, :2]
+        ev, V = np.linalg.eigh(R)
+        along.append([float(V[:, 0] @ e), float(np.sqrt(ev[0]))])
+        cross.append([float(V[:, 1] @ e), float(np.sqrt(ev[1]))])
+    return along, cross
+
+
+def _autocorrelation(rows: list[dict[str, Any]], key: str, lag: int) -> float:
+    """Correlation of fused matches' errors ``lag`` matches apart, pooled over walks."""
+    a, b = [], []
+    for r in rows:
+        x = np.array([e for e, _ in r[key]])
+        if len(x) > lag:
+            a.append(x[:-lag])
+            b.append(x[lag:])
+    if not a:
+        return float("nan")
+    return float(np.corrcoef(np.concatenate(a), np.concatenate(b))[0, 1])
 
 
 def _summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
@@ -113,7 +152,22 @@ def _summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
         "bars_met": f"{sum(r['bars_met'] for r in rows)}/{len(rows)}",
         "passed": f"{sum(r['passed'] for r in rows)}/{len(rows)}",
         "wrong": sum(r["wrong"] for r in rows),
+        **_match_summary(rows),
     }
+
+
+def _match_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """The fused matches' errors: RMS along and across the route and over R's 1-sigma, and
+    their correlation 1, 2, 4, 8 and 16 matches apart (along)."""
+    out: dict[str, Any] = {}
+    for key in ("along", "cross"):
+        m = np.array([x for r in rows for x in r[key]]).reshape(-1, 2)
+        out[f"match_{key}_rms_m"] = float(np.sqrt(np.mean(m[:, 0] ** 2))) if len(m) else 0.0
+        out[f"match_{key}_rms_z"] = (float(np.sqrt(np.mean((m[:, 0] / m[:, 1]) ** 2)))
+                                     if len(m) else 0.0)  # fmt: skip
+    out["match_along_corr"] = [round(_autocorrelation(rows, "along", k), 3)
+                               for k in (1, 2, 4, 8, 16)]  # fmt: skip
+    return out
 
 
 def run(a: argparse.Namespace) -> dict[str, Any]:
@@ -138,7 +192,7 @@ def run(a: argparse.Namespace) -> dict[str, Any]:
 
 def _print(label: str, res: dict[str, Any]) -> None:
     cols = ("rms_z", "over_2std", "flagged", "false_alarm", "missed_bad", "bad_unflagged",
-            "worst_unflagged_m",
+            "worst_unflagged_m", "match_along_rms_z", "match_cross_rms_z",
             "mean_error_m", "turns_guided", "bars_met", "passed", "wrong")  # fmt: skip
     print(f"== {label}")
     print(f"{'':24s}" + " ".join(f"{c[:12]:>12s}" for c in cols))
@@ -147,6 +201,12 @@ def _print(label: str, res: dict[str, Any]) -> None:
         r = res[k] if k in res else res["per_walk"][k]
         cells = [f"{r[c]:12.3f}" if isinstance(r[c], float) else f"{r[c]!s:>12s}" for c in cols]
         print(f"{k:24s}" + " ".join(cells))
+    for k in ("routes", "all"):
+        if k in res:
+            print(
+                f"{k}: fused matches' along-route error correlation 1, 2, 4, 8, 16 matches "
+                f"apart: {res[k]['match_along_corr']}"
+            )
 
 
 def main(argv: list[str] | None = None) -> int:
