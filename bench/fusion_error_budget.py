@@ -12,7 +12,8 @@ the matcher and the position filter, and splits the error against the simulator'
     instant projected on the route (+: the map holds the field ahead of where it was measured);
 (b) **match** — each accepted match's place on the map minus the true arc of the walker's MTS
     at the match's instant, in the walking sense (+: ahead), its bias and spread; less the
-    map's own error at the matched place, the DTW's share; and the measurement fused (the
+    map's own error at the matched place, the DTW's share; apart for windows on a straight
+    and windows over a corner (20-135°) of the route; and the measurement fused (the
     foot implied by the match, ``FusedEstimator._foot_from_match``) minus the true foot at that
     instant, along and across the route;
 (c) **between matches** — the footfall error against the distance walked since the last fused
@@ -88,6 +89,15 @@ class Route:
     def of(xy: FloatArray) -> Route:
         steps = np.linalg.norm(np.diff(xy, axis=0), axis=1)
         return Route(xy, np.concatenate([[0.0], np.cumsum(steps)]))
+
+    def corner_arcs(self) -> FloatArray:
+        """Arcs of the vertices where the route turns by 20-135° (a corner walked round, not a
+        turn back), m."""
+        d = np.diff(self.xy, axis=0)
+        head = np.arctan2(d[:, 1], d[:, 0])
+        turn = np.abs((np.diff(head) + math.pi) % (2 * math.pi) - math.pi)
+        out: FloatArray = self.arc[1:-1][(turn > math.radians(20)) & (turn < math.radians(135))]
+        return out
 
     def project(
         self, p: FloatArray, hint_s: FloatArray | None = None, reach_m: float = 3.0
@@ -279,6 +289,12 @@ def budget_walk(
     acc = [(t, m, s) for t, m, s in probe.matches if m.accepted]
     m_err = np.array([m.direction * (m.s_m - s) for _, m, s in acc])
     map_err = np.array([m.direction * float(rm.error_at(np.array([m.s_m]))[0]) for _, m, _ in acc])
+    # Matches whose window (window_m back from the true place, 1 m on) holds a corner.
+    va = geo.corner_arcs()
+    w_m = settings.matcher.window_m
+    corner = np.array(
+        [bool(np.any((va > s - w_m) & (va < s + 1.0))) for _, _, s in acc], dtype=bool
+    )
     # The measurement fused (foot) against the true foot at its instant.
     if probe.fused:
         ft = np.array([f[0] for f in probe.fused])
@@ -314,6 +330,8 @@ def budget_walk(
         "est_right_of_line": _stats(-off_est),
         "match": _stats(m_err),
         "match_minus_map": _stats(m_err - map_err),
+        "match_straight": _stats(m_err[~corner] if acc else m_err),
+        "match_corner": _stats(m_err[corner] if acc else m_err),
         "matches": len(probe.matches),
         "accepted": len(acc),
         "fused": len(probe.fused),
@@ -386,7 +404,8 @@ def run_budget(
                 "scale_mean": float(np.nanmean([p["scale_mean"] for p in per])),
             }  # fmt: skip
             for key in ("along", "across", "true_right_of_line", "est_right_of_line", "match",
-                        "match_minus_map", "z_along", "z_across"):  # fmt: skip
+                        "match_minus_map", "match_straight", "match_corner", "z_along",
+                        "z_across"):  # fmt: skip
                 agg[key] = _mean_stats([p[key] for p in per])
             bins = []
             for j, bn in enumerate(per[0]["since_bins"]):
@@ -433,6 +452,10 @@ def format_budget(r: dict[str, Any]) -> str:
         for oracle, o in rr.items():
             if "since_bins" not in o:
                 continue
+            ms, mc = o["match_straight"], o["match_corner"]
+            lines.append(f"  (b) {oracle:8s} matches on straight windows: n {ms['n']} bias "
+                         f"{_f(ms['bias'])} std {ms['std']:.3f}; windows over a corner: n "
+                         f"{mc['n']} bias {_f(mc['bias'])} std {mc['std']:.3f}")  # fmt: skip
             t, e = o["true_right_of_line"], o["est_right_of_line"]
             lines.append(f"  (d) {oracle:8s} right of the route's line: true foot bias "
                          f"{_f(t['bias'])} std {t['std']:.3f}; estimate bias {_f(e['bias'])} "
