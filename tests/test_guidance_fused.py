@@ -75,22 +75,21 @@ def _turn_summary(r: GuidanceRun) -> str:
     )  # fmt: skip
 
 
-STOPPED = (
-    "each miss is 'stopped': at a turn or the arrival due, the estimate flagged uncertain (std "
-    "0.45-0.67 m at the turn, or a re-lock not yet confirmed) and guidance's uncertain spell not "
-    "yet cleared (std below 0.9 of turn_std_m 0.5 m for 2 s), so the walker is told 'position "
-    "uncertain' instead, though the along-route error at those turns is 0.02-0.25 m (the "
-    "diagnosis in the suite's JSON)"
-)
 BARS_XFAIL = {
-    # Figures of `lodestone evaluate --suite guidance --json` at 2c698ff (docs/guidance.md has the
-    # per-turn diagnosis); no miss is guidance's own (turn dropped, said late or far).
-    "R1": f"fused: 14 of 16 turns guided within the bars, 2 of 4 walks meet every bar; the misses "
-    f"and 2 arrivals told 'position uncertain' instead are R1-t0's and R1-t1 cane's ({STOPPED})",
-    "R2": f"fused: 23 of 24 turns guided within the bars, 3 of 4 walks meet every bar; the miss "
-    f"and an arrival told 'position uncertain' instead are R2-t1 cane's ({STOPPED})",
-    "R3": f"fused: 11 of 12 turns guided within the bars, 3 of 4 walks meet every bar; the miss "
-    f"and an arrival told 'position uncertain' instead are R3-t1 cane's ({STOPPED})",
+    # Figures of `lodestone evaluate --suite guidance --json` at 8051ae3 (estimator as at
+    # dbf884a/568baf7; its fused output has no covariance yet, notes/F_needs.md): no miss is said
+    # wrong; each is the estimate's state where a turn or the arrival falls due.
+    "R1": "fused: 15 of 16 turns guided within the bars, 3 of 4 walks meet every bar; the miss "
+    "is R1-t1 cane's last turn, 'stopped' (guidance in an uncertain spell as it fell due: the "
+    "std, flagged, over turn_std_m 0.5 m and not back under it in time, though at 0.37 m and "
+    "0.18 m along-route error 0.5 m before the turn; with the covariance projected along the "
+    "route it is guided, 16 of 16)",
+    "R2": "fused: 23 of 24 turns guided within the bars, 3 of 4 walks meet every bar; the miss "
+    "is R2-t1 cane's last turn: 'position uncertain' said at it instead (std 0.65 m, flagged, "
+    "over turn_std_m 0.5 m as it fell due; along-route error 0.19 m)",
+    "R3": "fused: 12 of 12 turns guided within the bars, 3 of 4 walks meet every bar; R3-t1 "
+    "cane's arrival is not said (the estimate 1.2-1.8 m off at the end of the walk, std "
+    "0.86-1.19 m, flagged: the arrival's tolerance is 1 m)",
 }
 
 
