@@ -127,7 +127,7 @@ class FusionSettings:
     "uncertain" than guided from a wrong place."""
     position: PositionFilterSettings = field(
         default_factory=lambda: PositionFilterSettings(
-            initial_position_std_m=0.1, position_noise_m2ps=0.05
+            initial_position_std_m=0.1, position_noise_m2ps=0.05, bias_relative_noise_pm=0.05
         )
     )
     """Q_dd 0.05 m²/s: the prototype IMU's measured drift on the sim walks (metres per 100 s)
@@ -140,7 +140,20 @@ class FusionSettings:
     message: the cane walker R3-t1 ends up to 7 m behind with the std under 0.5 m, the velocity bias
     learnt up to 0.6 m/s (its own sigma 0.05) running the estimate off once the matches stop,
     which time-based Q_dd flags within seconds. q_s is large because consecutive matches share
-    most of their 8 m window and the survey's placement error: R takes them as independent."""
+    most of their 8 m window and the survey's placement error: R takes them as independent.
+
+    q_br 0.05 /m (``bias_relative_noise_pm``: a large learnt bias is trusted less, the
+    position module's docstring), chosen on the tuning seeds (bench/calibration.py, 18 walks,
+    at cd4fade; 0.02 and 0.1 beside it): R3-t1, the cane walk whose IMU track runs 47 m off,
+    meets every bar (3 -> 4 of R3's 4 walks), the routes' unflagged footfalls over 0.5 m off
+    0.5 -> 0 %, all walks' 0.9 -> 0.5 %, the share over 2 std 4.5 -> 0.9 %, RMS(error/std)
+    0.94 -> 0.76, the mean error 0.59 -> 0.43 m (routes 0.203 -> 0.183 m, the turn-back walks
+    2.28 -> 0.98 m); the cost: 26.7 -> 32.4 % of the footfalls within 0.5 m flagged (the
+    bias's variance keeps the std up on the cane walks). Turns guided 54/58 either way. On the
+    suite's seeds, once: routes 0.224 -> 0.214 m, unflagged over 0.5 m 2.1 -> 1.4 %, RMS
+    1.21 -> 0.90, false alarms 26.2 -> 26.7 %, guidance unchanged (56/58 turns, 16/18 walks).
+    Bounding the bias instead (``bias_correlation_m`` 10 m, ``bias_std_mps`` 0.03) did the
+    opposite: R3-t1 11 m off unflagged at its end, 3 wrong instructions."""
     mts_baseline_m: float = 0.01
     """w of the MTS (thesis 3.1: 10 mm)."""
     mts_attitude: MtsAttitude = "walking"
@@ -257,10 +270,13 @@ class FusionSettings:
     """Also hold the flag after the first lock of a known start (the first match fused after the
     start's first ``min_window_m``, the std having grown past ``uncertain_std_m`` from the
     start's own); False: the first lock of a known start is taken as confirmed (the start
-    placed the filter, so its prior already rules out a look-alike beyond the gate). On the
-    tuning seeds 7000+ (bench/calibration.py) False guides 55 of 58 turns (53 with True),
-    flags 38 % of the footfalls (41 %), with the same 1.3 % of them over 0.5 m off unflagged
-    and the same worst unflagged error (1.61 m, a wrong-turn walk off the map)."""
+    placed the filter, so its prior already rules out a look-alike beyond the gate). It
+    changes only the flag. On the tuning seeds 7000+ (bench/calibration.py at cd4fade, the
+    guidance suite's 18 walks) False flags 37.6 % of the footfalls (40.3 % with True), 26.7 %
+    of those within 0.5 m of the truth (29.9 %), with the same 0.9 % over 0.5 m off unflagged,
+    the same worst unflagged error (1.43 m, a wrong-turn walk off the map) and the same
+    guidance (54 of 58 turns, 15 of 18 walks meeting every bar); at the commit before it,
+    55 turns against 53."""
     gate_relock_matches: int = 0
     """While the filter is uncertain (std above ``uncertain_std_m``): once this many consecutive
     accepted matches were gated out (``innovation_gate_sigma``) and agree with each other on

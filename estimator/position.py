@@ -50,6 +50,18 @@ the distance walked instead: per step that moves,
 (A's lower-right 1 becomes φ), so the bias's prior is N(0, σ_b²) whatever was walked
 (σ_b: ``bias_std_mps``), a learnt bias decays over L_b metres once the matches stop, and its
 displacement is bounded by σ_b L_b / v rather than growing with the time since the last fix.
+
+Bounding the bias is wrong for this IMU, though: on the tuning seeds' cane walk R3-t1 the
+foot IMU's own track runs 47 m off over 190 s (its heading drifts), and the learnt bias (0.35,
+0.59 m/s there) is what keeps the fused estimate on the route between the matches; a bound of
+0.03 m/s left it 11 m off once the matches stopped. What such a bias is, is mostly a heading
+error's, ψ J v, which turns with the walk: a constant floor-frame bias is right on one leg and
+wrong after the next turn. So with ``bias_relative_noise_pm`` q_br the bias is trusted the less
+the larger it is: per step that moves,
+
+    Q_bb += q_br |ḋ_b|² Δs
+
+(a relative instability per metre walked; a walker whose IMU needs no bias gets none of it).
 """
 
 from __future__ import annotations
@@ -87,6 +99,10 @@ class PositionFilterSettings:
     module docstring); 0: Table 2's random walk."""
     bias_std_mps: float = 0.0
     """σ_b: the Gauss–Markov bias's stationary 1-sigma, m/s (with ``bias_correlation_m``)."""
+    bias_relative_noise_pm: float = 0.0
+    """q_br: variance added to the velocity bias per metre walked in proportion to the bias
+    learnt, q_br |ḋ_b|² Δs, 1/m: a large learnt bias is mostly a heading error's (ψ J v, which
+    turns with the walk), not a constant of the IMU, so it is trusted less the larger it is."""
 
 
 class PositionFilter:
@@ -159,6 +175,7 @@ class PositionFilter:
         ds = float(np.sqrt(np.sum(step * step)))  # distance walked in it, m
         dt_b = dt_s if ds > 0.0 else 0.0  # the bias acts while the foot moves (u = 0 at stance)
         phi, q_gm = _gauss_markov(st.bias_correlation_m, st.bias_std_mps, ds)
+        q_gm += st.bias_relative_noise_pm * float(np.sum(self.x[:, 1] ** 2)) * ds
         A = np.array([[1.0, -dt_b], [0.0, phi]])  # Table 2: A (φ: the Gauss–Markov bias)
         self.x[:, 0] = self.x[:, 0] - dt_b * self.x[:, 1] + step  # x⁻ = A x + B u
         self.x[:, 1] = phi * self.x[:, 1]
@@ -214,7 +231,7 @@ class PositionFilter:
         noise = np.array([st.position_noise_m2ps, st.position_noise_m2pm, st.bias_noise_m2ps3,
                           st.bias_noise_m2ps2pm, st.heading_error_std_rad**2,
                           st.scale_error_std**2, st.bias_correlation_m,
-                          st.bias_std_mps])  # fmt: skip
+                          st.bias_std_mps, st.bias_relative_noise_pm])  # fmt: skip
         last = _predict_track(self.x, self.C, self.walked_m, t, tr, float(t0_s), tr0, rot, noise,
                               pos, std)  # fmt: skip
         return pos, std, last
@@ -283,10 +300,11 @@ def _predict_track(
     std_out: FloatArray,
 ) -> int:
     """:meth:`PositionFilter.predict_track`'s loop; x (axes, 2), C (2 axes)² and walked (axes,)
-    in place. ``noise``: q_t, q_s, q_bt, q_bs, σ_ψ², σ_k², L_b, σ_b (the module docstring's Q)."""
+    in place. ``noise``: q_t, q_s, q_bt, q_bs, σ_ψ², σ_k², L_b, σ_b, q_br (the module
+    docstring's Q)."""
     n = x.shape[0]
     q_t, q_s, q_bt, q_bs, v_psi, v_k = noise[0], noise[1], noise[2], noise[3], noise[4], noise[5]
-    l_b, s_b = noise[6], noise[7]
+    l_b, s_b, q_br = noise[6], noise[7], noise[8]
     prev = track0.copy()
     d = np.empty(n)
     step = np.empty(n)
@@ -308,6 +326,10 @@ def _predict_track(
             ds = math.sqrt(ss)  # distance walked in the step, m
             dt_b = dt if ds > 0.0 else 0.0  # the bias acts while the foot moves
             phi, q_gm = _gauss_markov(l_b, s_b, ds)
+            bb = 0.0
+            for a in range(n):
+                bb += x[a, 1] * x[a, 1]
+            q_gm += q_br * bb * ds
             for a in range(n):
                 x[a, 0] = x[a, 0] - dt_b * x[a, 1] + step[a]  # x⁻ = A x + B u (Table 2)
                 x[a, 1] = phi * x[a, 1]

@@ -42,7 +42,8 @@ def test_predict_track_equals_predict_row_by_row(seed: int, n: int, coupled: boo
                                heading_error_std_rad=float(rng.uniform(0, 0.2)),
                                scale_error_std=float(rng.uniform(0, 0.1)),
                                bias_correlation_m=float(rng.choice([0.0, rng.uniform(0.2, 20)])),
-                               bias_std_mps=float(rng.uniform(0, 0.1)))  # fmt: skip
+                               bias_std_mps=float(rng.uniform(0, 0.1)),
+                               bias_relative_noise_pm=float(rng.uniform(0, 0.5)))  # fmt: skip
     a, b = PositionFilter(s, rng.normal(size=2)), PositionFilter(s, rng.normal(size=2))
     b.x = a.x.copy()
     a.walked_m = rng.normal(size=2)  # walked since a fix before this track (Q's V(w) term)

@@ -118,3 +118,21 @@ def test_a_gauss_markov_bias_stays_bounded_and_decays_with_the_distance_walked()
     for _ in range(100):
         g.predict(np.array([1.0, 0.0]), 0.01)
     np.testing.assert_array_equal(g.velocity_bias_mps, [0.4, -0.2])
+
+
+def test_a_large_learnt_bias_is_trusted_less() -> None:
+    """``bias_relative_noise_pm`` q_br: per step that moves Δs, the bias's variance gains
+    q_br |ḋ_b|² Δs (a heading error's bias turns with the walk); none standing still."""
+    s = replace(DISTANCE_ONLY, bias_relative_noise_pm=0.05)
+    grown = []
+    for b in (0.0, 0.1, 0.4):
+        f = PositionFilter(s, np.zeros(2))
+        f.x[:, 1] = [b, 0.0]
+        f.C[:] = 0.0  # no uncertainty: what is added is Q's
+        for _ in range(100):  # stance first: nothing added
+            f.predict(np.zeros(2), 0.01)
+        assert np.all(f.C == 0.0)
+        f.predict(np.array([1.0, 0.0]), 0.5)  # one 0.5 m step
+        grown.append(f.P[0, 1, 1])
+        assert f.P[0, 1, 1] == f.P[1, 1, 1]
+    np.testing.assert_allclose(grown, [0.0, 0.05 * 0.1**2 * 0.5, 0.05 * 0.4**2 * 0.5], rtol=1e-12)
