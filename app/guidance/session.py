@@ -436,7 +436,7 @@ class GuidanceSession:
         std = self._std_stop if self._need_stop else self._std
         over = p.uncertain and not 0.0 < std <= need
         clear = st.uncertain_clear_ratio * min(need, st.approach_std_m)
-        ok = not p.uncertain or 0.0 < std <= clear
+        ok = not hard and (not p.uncertain or 0.0 < std <= clear)  # lost is never good
         if over:
             self._over_since = p.t_s if self._over_since is None else self._over_since
         else:
