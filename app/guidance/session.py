@@ -17,10 +17,13 @@ How it decides (docs/guidance.md has the full list):
 - Off route: ``d`` above ``off_route_m`` for ``off_route_confirm_s``. Wrong way: on the route
   but ``s`` fallen ``wrong_way_m`` behind the furthest point reached. Both reroute from where
   the walker is (a U-turn costs ``uturn_penalty_m``) and say the way back.
-- Uncertain (``position_std_m`` above ``uncertain_std_m`` at once; the pose's own flag once it
-  has held ``uncertain_confirm_s``, until it has been off ``uncertain_clear_s``): "position
-  uncertain, please stop", and no guidance until the position is good again, except a warning
-  off route / the wrong way when the estimate is ``confident_sigma`` sigma beyond its threshold.
+- Uncertain (``position_std_m`` above ``uncertain_std_m`` at once; a flagged pose whose 1-sigma
+  exceeds the tolerance of what is due for ``uncertain_confirm_s``, until it has been within
+  0.9 of it for ``uncertain_clear_s``, or at once within it where a turn or the arrival falls
+  due): "position uncertain, please stop", and no guidance until the position is good again,
+  except a warning off route / the wrong way when the estimate is ``confident_sigma`` sigma
+  beyond its threshold. The 1-sigma judged is the one along the route for a turn or the
+  arrival and across it for off route, from the pose's covariance when it has one.
 - A turn instruction falling due more than ``turn_late_m`` past the turn is not said.
 """
 
@@ -134,7 +137,8 @@ class GuidanceSettings:
     stays inside the 2–8 m bar with 1.2 m of horizontal sigma (0.85 m along the route) at
     1.2 sigma or more."""
     turn_std_m: float = 0.5
-    """Largest 1-sigma with which the turn itself is said: it is said 0.5 m before the turn and
+    """Largest 1-sigma (along the route, as √2 σ_along: :meth:`GuidanceSession._route_std_m`)
+    with which the turn itself is said: it is said 0.5 m before the turn and
     must fall within 1 m of it. On the tuning walks (seeds 7000+, not the suite's) 0.6 and 0.7
     guide 5 and 12 more of 78 turns but give 1 and 3 more turn instructions over 1 m off."""
     arrival_std_m: float = 1.0
