@@ -1150,6 +1150,16 @@ def save_worker_state(db: Session, session: WalkSession, state: bytes, seq: int)
     db.flush()
 
 
+def save_worker_state_by_id(db: Session, session_id: int, state: bytes, seq: int) -> None:
+    """:func:`save_worker_state` by the session's id, in one UPDATE: live ingest stores a
+    snapshot every few seconds per session, and loading the session first read back the
+    previous snapshot (up to some 100 kB for a fused session) only to replace it."""
+    r = db.execute(update(WalkSession).where(WalkSession.id == session_id)
+                   .values(worker_state=state, worker_state_seq=seq))  # fmt: skip
+    if r.rowcount == 0:  # type: ignore[attr-defined]
+        raise NotFoundError("session_id", f"no session with id {session_id}")
+
+
 @dataclass(frozen=True)
 class StoredChunk:
     chunk: RawChunk

@@ -1,5 +1,6 @@
-"""IngestSettings.track_zlib_level: how hard the estimator process compresses a live batch's
-track chunk changes its bytes, never its arrays."""
+"""IngestSettings.track_zlib_level and raw_zlib_level: how hard the estimator process
+compresses a live batch's track chunk (and the row writer its raw batch) changes its bytes,
+never its arrays."""
 
 from __future__ import annotations
 
@@ -36,7 +37,24 @@ def test_the_level_changes_the_bytes_not_the_arrays() -> None:
 
 
 def test_the_level_is_read_from_the_environment_and_checked() -> None:
-    assert IngestSettings().track_zlib_level == 6
+    assert IngestSettings().track_zlib_level == 1
+    assert IngestSettings().raw_zlib_level == 1
     assert IngestSettings.from_env({"LODESTONE_TRACK_ZLIB_LEVEL": "0"}).track_zlib_level == 0
-    with pytest.raises(ValueError, match="zlib level"):
-        IngestSettings.from_env({"LODESTONE_TRACK_ZLIB_LEVEL": "10"})
+    assert IngestSettings.from_env({"LODESTONE_RAW_ZLIB_LEVEL": "9"}).raw_zlib_level == 9
+    for var in ("LODESTONE_TRACK_ZLIB_LEVEL", "LODESTONE_RAW_ZLIB_LEVEL"):
+        with pytest.raises(ValueError, match="zlib level"):
+            IngestSettings.from_env({var: "10"})
+
+
+def test_the_raw_level_changes_the_bytes_not_the_arrays() -> None:
+    from app.ingest.hub import RawBatch
+
+    samples, _ = walk(2.0)
+    for i in range(0, len(samples), 20):
+        batch = RawBatch(1, P.Batch(i // 20, samples.slice(i, i + 20)))
+        stored, packed = batch.row(0).data, batch.row(1).data
+        assert len(stored) > len(packed)
+        x, y = unpack_arrays(stored), unpack_arrays(packed)
+        assert x.keys() == y.keys()
+        for k in x:
+            np.testing.assert_array_equal(x[k], y[k], err_msg=k)

@@ -73,9 +73,10 @@ class RawBatch:
     session_id: int
     batch: Batch
 
-    def row(self) -> repo.RawChunkRow:
+    def row(self, zlib_level: int = 6) -> repo.RawChunkRow:
         s = self.batch.samples
-        return repo.RawChunkRow(self.session_id, self.batch.seq, pack_arrays(batch_arrays(s)),
+        return repo.RawChunkRow(self.session_id, self.batch.seq,
+                                pack_arrays(batch_arrays(s), zlib_level),
                                 float(s.t_s[0]), float(s.t_s[-1]), len(s))  # fmt: skip
 
 
@@ -94,7 +95,7 @@ class SnapshotWrite:
 
     def __call__(self, db: Session) -> None:
         repo.store_track_chunks(db, [self.track])
-        repo.save_worker_state(db, repo.get_session(db, self.session_id), self.state, self.seq)
+        repo.save_worker_state_by_id(db, self.session_id, self.state, self.seq)
 
 
 # What the writer takes: a function of a session, or a raw or track row (stored in bulk).
@@ -107,8 +108,9 @@ ROW_ITEMS = (RawBatch, repo.RawChunkRow, repo.TrackChunkRow, SnapshotWrite)
 class Writer:
     """One writer: pending write functions are applied together in one transaction."""
 
-    def __init__(self, factory: sessionmaker[Session]) -> None:
+    def __init__(self, factory: sessionmaker[Session], raw_zlib_level: int = 6) -> None:
         self.factory = factory
+        self.raw_zlib_level = raw_zlib_level  # IngestSettings.raw_zlib_level
         self._pending: list[tuple[WriteItem, asyncio.Future[Any]]] = []
         self._wake = asyncio.Event()
         self._pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="db-writer")
@@ -146,6 +148,19 @@ class Writer:
         self._wake.set()
         return await fut
 
+    def submit(self, fn: WriteItem) -> asyncio.Future[Any]:
+        """:meth:`write` as a future rather than a coroutine (no task needed to run it while the
+        caller goes on): the same answer, or the same failure."""
+        if self.rows is not None and isinstance(fn, ROW_ITEMS) and not isinstance(fn, RawBatch) \
+                and self.rows.ready():  # fmt: skip
+            return self.rows.submit(fn)
+        if self.rows is not None and isinstance(fn, ROW_ITEMS):
+            return asyncio.ensure_future(self.write(fn))  # the row writer's path (raw, start-up)
+        fut: asyncio.Future[Any] = asyncio.get_running_loop().create_future()
+        self._pending.append((fn, fut))
+        self._wake.set()
+        return fut
+
     async def _run(self) -> None:
         loop = asyncio.get_running_loop()
         while True:
@@ -180,7 +195,8 @@ class Writer:
         transaction (nothing else is in it yet) is rolled back and the rows are written one by
         one in savepoints, so that a bad row fails alone."""
         out: list[tuple[bool, Any] | None] = [None] * len(items)
-        raws = [(i, w.row() if isinstance(w, RawBatch) else w) for i, (w, _) in enumerate(items)
+        lvl = self.raw_zlib_level
+        raws = [(i, w.row(lvl) if isinstance(w, RawBatch) else w) for i, (w, _) in enumerate(items)
                 if isinstance(w, RawBatch | repo.RawChunkRow)]  # fmt: skip
         tracks = [(i, w) for i, (w, _) in enumerate(items) if isinstance(w, repo.TrackChunkRow)]
         with self.factory() as db:
@@ -270,7 +286,7 @@ class SessionWorker:
     since_snapshot: int = 0
     snapshot_t_s: float | None = None  # sensor time of the last snapshot (or of the first batch)
     # Track writes in flight, oldest first: the next batch is computed while they commit.
-    writes: collections.deque[asyncio.Task[Any]] = field(default_factory=collections.deque)
+    writes: collections.deque[asyncio.Future[Any]] = field(default_factory=collections.deque)
     samples_processed: int = 0
     samples_seen: int = 0  # by the estimator, snapshot included (told at the end)
     task: asyncio.Task[None] | None = None
@@ -362,15 +378,17 @@ class SessionWorker:
                     log.exception("session %s: guidance failed", self.info.id)
         self.since_snapshot += 1
         row = track_row_of(self.info.id, seq, track)
+        write: Any
         if snap is None:
-            write = self.hub.write_retrying(row)
+            write = self.hub.submit_retrying(row)
         else:
             self.since_snapshot = 0
             self.snapshot_t_s = t_s
             # A snapshot at seq k says "tracks up to k are stored": it is written once the
             # track writes before it have committed, while this session's next batches go on.
             write = self._after(list(self.writes), SnapshotWrite(self.info.id, seq, row, snap))
-        self.writes.append(asyncio.ensure_future(write))
+        self.writes.append(write if isinstance(write, asyncio.Future) else
+                           asyncio.ensure_future(write))  # fmt: skip
         while self.writes and (self.writes[0].done()
                                or len(self.writes) > self.hub.settings.track_writes_in_flight):
             await self.writes.popleft()  # re-raises a write's failure here, in order
@@ -393,9 +411,7 @@ class SessionWorker:
             return
         snap = await self.hub.estimators.call("snapshot", self.info.id)
         seq, sid = self.processed_seq, self.info.id
-        await self.hub.write_retrying(
-            lambda db: repo.save_worker_state(db, repo.get_session(db, sid), snap, seq)
-        )
+        await self.hub.write_retrying(lambda db: repo.save_worker_state_by_id(db, sid, snap, seq))
         self.since_snapshot = 0
 
     async def _end(self) -> dict[str, Any]:
@@ -442,7 +458,7 @@ class Hub:
         self.factory = factory
         self.bus = bus
         self.settings = settings
-        self.writer = Writer(factory)
+        self.writer = Writer(factory, settings.raw_zlib_level)
         n = settings.cpu_threads or os.cpu_count() or 2
         # Guidance steps, and the estimators too when they run in this process.
         self.cpu = concurrent.futures.ThreadPoolExecutor(n, thread_name_prefix="estimator")
@@ -535,6 +551,43 @@ class Hub:
     async def write(self, fn: Callable[[Session], T]) -> T: ...
     async def write(self, fn: WriteItem) -> Any:
         return await self.writer.write(fn)
+
+    def submit_retrying(self, fn: WriteItem) -> asyncio.Future[Any]:
+        """:meth:`write_retrying` as a future: the first attempt without a task (a session's
+        track row, every batch, costs a future, not a task and its steps); only after a
+        transient failure does a task take over the retries."""
+        out: asyncio.Future[Any] = asyncio.get_running_loop().create_future()
+
+        def retry(task: asyncio.Future[Any]) -> None:
+            if out.done():
+                return
+            if task.cancelled():
+                out.cancel()
+            elif task.exception() is not None:
+                out.set_exception(task.exception())  # type: ignore[arg-type]
+            else:
+                out.set_result(task.result())
+
+        def first(f: asyncio.Future[Any]) -> None:
+            if out.done():
+                return
+            e = None if f.cancelled() else f.exception()
+            if f.cancelled():
+                out.cancel()
+            elif e is None:
+                out.set_result(f.result())
+            elif isinstance(e, Exception) and _transient(e):
+                log.warning("write failed (%s); retrying in %.1f s", e, 0.1)
+                self.spawn(self._retry_after(0.1, fn)).add_done_callback(retry)
+            else:
+                out.set_exception(e)
+
+        self.writer.submit(fn).add_done_callback(first)
+        return out
+
+    async def _retry_after(self, delay_s: float, fn: WriteItem) -> Any:
+        await asyncio.sleep(delay_s)
+        return await self.write_retrying(fn)
 
     async def write_retrying(self, fn: WriteItem) -> Any:
         """For the worker's own writes (track, snapshot): the raw batch is stored already, so

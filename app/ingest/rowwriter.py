@@ -101,6 +101,32 @@ class RowWriter:
         except ChildGoneError as e:
             raise WriteFailedError(str(e), transient=True) from None
 
+    def submit(self, row: Any) -> asyncio.Future[Any]:
+        """``write(row)`` as a future, for a row that is not a raw batch, once :meth:`ready`:
+        no task per row (a session's track row, every batch, is awaited later or not at all);
+        a ChildGoneError comes out as :meth:`write`'s WriteFailedError."""
+        out: asyncio.Future[Any] = asyncio.get_running_loop().create_future()
+        try:
+            fut = self.child.send("row", (row,))
+        except ChildGoneError as e:
+            out.set_exception(WriteFailedError(str(e), transient=True))
+            return out
+
+        def done(f: asyncio.Future[Any]) -> None:
+            if out.done():
+                return
+            e = None if f.cancelled() else f.exception()
+            if f.cancelled():
+                out.cancel()
+            elif e is None:
+                out.set_result(f.result())
+            else:
+                out.set_exception(WriteFailedError(str(e), transient=True)
+                                  if isinstance(e, ChildGoneError) else e)  # fmt: skip
+
+        fut.add_done_callback(done)
+        return out
+
     async def stop(self) -> None:
         await self.child.stop()
 
@@ -144,8 +170,9 @@ def _engine_factory() -> Any:
 def child_main() -> int:
     from app.ingest.hub import RawBatch, Writer, _transient
     from app.ingest.protocol import decode_binary
+    from app.ingest.settings import IngestSettings
 
-    writer = Writer(_engine_factory())
+    writer = Writer(_engine_factory(), IngestSettings.from_env().raw_zlib_level)
 
     def item(op: str, args: tuple[Any, ...]) -> Any:
         if op == "wire":  # a binary batch the server has validated already

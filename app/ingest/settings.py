@@ -18,7 +18,8 @@
 | ``LODESTONE_HELLO_TIMEOUT_S``     | ``hello_timeout_s``     | 10 |
 | ``LODESTONE_TRACK_WRITES_IN_FLIGHT`` | ``track_writes_in_flight`` | 8 (per session) |
 | ``LODESTONE_GIL_SWITCH_INTERVAL_S`` | ``gil_switch_interval_s`` | 0.0005 (0: Python's) |
-| ``LODESTONE_TRACK_ZLIB_LEVEL``    | ``track_zlib_level``    | 6 (0: stored, 1-9: zlib's levels) |
+| ``LODESTONE_TRACK_ZLIB_LEVEL``    | ``track_zlib_level``    | 1 (0: stored, 1-9: zlib's levels) |
+| ``LODESTONE_RAW_ZLIB_LEVEL``      | ``raw_zlib_level``      | 1 (the same, for the raw batches) |
 """
 
 from __future__ import annotations
@@ -53,13 +54,20 @@ class IngestSettings:
     gil_switch_interval_s: float = 0.0005
     refine_at_end: bool = True
     refiner_nice: int = 10  # the refiner process's niceness (0: as the server)
-    # How hard a live batch's track chunk is compressed (zlib, in the estimator process): at 6
-    # a quarter to half of that process's CPU per IMU-only batch, for ~20 % fewer bytes than 0.
-    track_zlib_level: int = 6
+    # How hard a live batch's track chunk is compressed (zlib, in the estimator process), and
+    # its raw batch (in the row writer). Float arrays: level 1 is within 0.2 % (track) and 4 %
+    # (raw) of 6's bytes for 10-20 % less CPU (some 25 and 40 µs a batch here, against 28
+    # and 51 at 6); 0 stores them (~2 µs) at 1.4× (track) and 2.8× (raw, whose unsampled MTS
+    # rows are NaN) the bytes. The bytes differ by level, the arrays never: a batch resent
+    # across a change of level is acknowledged as a duplicate with ``identical`` false.
+    track_zlib_level: int = 1
+    raw_zlib_level: int = 1
 
     def __post_init__(self) -> None:
-        if not 0 <= self.track_zlib_level <= 9:
-            raise ValueError(f"track_zlib_level: {self.track_zlib_level} is not a zlib level 0-9")
+        for name in ("track_zlib_level", "raw_zlib_level"):
+            level = getattr(self, name)
+            if not 0 <= level <= 9:
+                raise ValueError(f"{name}: {level} is not a zlib level 0-9")
 
     @classmethod
     def from_env(cls, environ: Mapping[str, str] | None = None) -> IngestSettings:
