@@ -14,6 +14,7 @@ so any language with zlib and JSON can read it. Decoding checks every size befor
 
 from __future__ import annotations
 
+import functools
 import json
 import struct
 import zlib
@@ -40,9 +41,19 @@ def _dtype_str(a: np.ndarray) -> str:
     return dt.str
 
 
+@functools.lru_cache(maxsize=256)
+def _head(specs: tuple[tuple[str, str, tuple[int, ...]], ...]) -> bytes:
+    """Magic, header length and header for arrays of these (name, dtype, shape): made once
+    per layout (live ingest packs two blobs a batch, every one of a few layouts, and the
+    JSON was a third of a small blob's packing)."""
+    entries = [{"name": n, "dtype": d, "shape": list(sh)} for n, d, sh in specs]
+    header = json.dumps({"arrays": entries}, separators=(",", ":"), sort_keys=True).encode()
+    return MAGIC + struct.pack("<I", len(header)) + header
+
+
 def pack_arrays(arrays: Mapping[str, np.ndarray], level: int = 6) -> bytes:
     """Encode named arrays as ``lodestone-arrays/1`` (see the module docstring)."""
-    entries = []
+    specs = []
     payload = bytearray()
     for name, value in arrays.items():
         a = np.asarray(value)
@@ -51,10 +62,9 @@ def pack_arrays(arrays: Mapping[str, np.ndarray], level: int = 6) -> bytes:
             raise ArrayFormatError(f"array {name!r}: dtype {a.dtype} is not a numeric type")
         if a.ndim > _MAX_NDIM:
             raise ArrayFormatError(f"array {name!r}: {a.ndim} dimensions, at most {_MAX_NDIM}")
-        entries.append({"name": str(name), "dtype": dtype, "shape": list(a.shape)})
+        specs.append((str(name), dtype, tuple(int(n) for n in a.shape)))
         payload += np.ascontiguousarray(a, dtype=np.dtype(dtype)).tobytes()
-    header = json.dumps({"arrays": entries}, separators=(",", ":"), sort_keys=True).encode()
-    return MAGIC + struct.pack("<I", len(header)) + header + zlib.compress(bytes(payload), level)
+    return _head(tuple(specs)) + zlib.compress(bytes(payload), level)
 
 
 def unpack_arrays(blob: bytes) -> dict[str, np.ndarray]:
