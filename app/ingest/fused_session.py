@@ -171,11 +171,15 @@ class LiveFusion:
             std, unc, stance, final = float(poses.position_std_m[i]), bool(poses.uncertain[i]), \
                 bool(poses.stance[i]), True  # fmt: skip
             t = float(poses.t_s[i])
-            for j in range(len(poses)):  # at about 10 Hz, as guidance's suite gives it
-                if poses.t_s[j] >= self._travel_t + 0.099:
-                    self._travel_t = float(poses.t_s[j])
-                    imu = poses.imu_position_m[j]
-                    self._travel.push(self._travel_t, (float(imu[0]), float(imu[1])))
+            # At about 10 Hz, as guidance's suite gives it: each next row at least 0.099 s
+            # after the last one pushed (the times increase: a search, not a pass over rows).
+            ts = poses.t_s
+            j = int(np.searchsorted(ts, self._travel_t + 0.099))
+            while j < len(ts):
+                self._travel_t = float(ts[j])
+                imu = poses.imu_position_m[j]
+                self._travel.push(self._travel_t, (float(imu[0]), float(imu[1])))
+                j += int(np.searchsorted(ts[j + 1 :], self._travel_t + 0.099)) + 1
             d = pos[:2] - poses.imu_position_m[i, :2]
             self._offset = d.copy() if np.all(np.isfinite(d)) else None
             self._std, self._uncertain = std, unc
