@@ -17,6 +17,10 @@ its place. Per walk:
   "compass" of ~12 µT on the eight, a different noise altogether) and the heading-free pair
   |B_h|, B_z. Where all three put the walker at the same wrong place (their signed along
   errors correlate), the field and the ARKit positions disagree there, whatever the matcher;
+* **the second pass as the map** (a diagnostic, not the suite's protocol): the same walk cut
+  at its first revisit, so the first pass is gone and the second becomes the map. On the
+  eight and the square the error then falls by a third or more: what the matcher meets is
+  the first pass (the session's first 12–20 s) disagreeing with every later one;
 * **revisits against the map by the map's time**: levelled-field rms difference, |B|
   difference and tilt difference at places walked again (ARKit positions within 0.2 m),
   for map samples from the walk's first 3 s, 3–6 s and later (the session's start).
@@ -157,6 +161,18 @@ def revisit_by_map_time(walk: MagneticWalk, st: KokSuiteSettings) -> list[dict[s
     return rows
 
 
+def second_pass_as_map(walk: MagneticWalk, st: KokSuiteSettings) -> dict[str, Any]:
+    """The suite on the walk cut at its first later-pass sample (see the module docstring)."""
+    pos = walk.position_m
+    later = later_pass(pos, st.revisit_radius_m, st.revisit_gap_m, st.revisit_max_crossing_deg)
+    a = int(np.argmax(later)) if later.any() else 0
+    cut = replace(walk, t_s=walk.t_s[a:], mag_ut=walk.mag_ut[a:],
+                  orientation=walk.orientation[a:], position_m=pos[a:])  # fmt: skip
+    out = evaluate_walk(cut, st).as_json()
+    out["cut_at_s"] = round(float(walk.t_s[a] - walk.t_s[0]), 2)
+    return out
+
+
 def analyse(name: str, walk: MagneticWalk, st: KokSuiteSettings) -> dict[str, Any]:
     walk = _cut(walk)
     trace: list[dict[str, Any]] = []
@@ -212,6 +228,7 @@ def analyse(name: str, walk: MagneticWalk, st: KokSuiteSettings) -> dict[str, An
         "median_abs_across_m": float(np.median([abs(r["across_m"]) for r in acc])) if acc else None,
         "field_floor": field_floor(walk, st, queries),
         "revisits_by_map_time": revisit_by_map_time(walk, st),
+        "second_pass_as_map": second_pass_as_map(walk, st),
     }  # fmt: skip
 
 
@@ -260,6 +277,12 @@ def format_text(reports: list[dict[str, Any]], table: bool) -> str:
                 f"{v['levelled_rms_ut']} µT, |B| mean {v['magnitude_mean_ut']:+.2f} µT, "
                 f"tilt {v['tilt_diff_deg']:+.1f}°"
             )
+        c = rep["second_pass_as_map"]
+        lines.append(
+            f"   second pass as the map (cut at {c['cut_at_s']:.1f} s; not the protocol): median "
+            f"{_fmt(c['median_error_m'])} m, {100 * c['accepted_share']:.1f} % of {c['queries']} "
+            f"accepted; anchor {_fmt(c['anchor']['median_error_m'])} m"
+        )
         lines.append("")
     return "\n".join(lines)
 
