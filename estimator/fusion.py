@@ -127,7 +127,7 @@ class FusionSettings:
     "uncertain" than guided from a wrong place."""
     position: PositionFilterSettings = field(
         default_factory=lambda: PositionFilterSettings(
-            initial_position_std_m=0.1, position_noise_m2ps=0.05, bias_relative_noise_pm=0.05
+            initial_position_std_m=0.1, position_noise_m2ps=0.05
         )
     )
     """Q_dd 0.05 m²/s: the prototype IMU's measured drift on the sim walks (metres per 100 s)
@@ -142,18 +142,20 @@ class FusionSettings:
     which time-based Q_dd flags within seconds. q_s is large because consecutive matches share
     most of their 8 m window and the survey's placement error: R takes them as independent.
 
-    q_br 0.05 /m (``bias_relative_noise_pm``: a large learnt bias is trusted less, the
-    position module's docstring), chosen on the tuning seeds (bench/calibration.py, 18 walks,
-    at cd4fade; 0.02 and 0.1 beside it): R3-t1, the cane walk whose IMU track runs 47 m off,
-    meets every bar (3 -> 4 of R3's 4 walks), the routes' unflagged footfalls over 0.5 m off
-    0.5 -> 0 %, all walks' 0.9 -> 0.5 %, the share over 2 std 4.5 -> 0.9 %, RMS(error/std)
-    0.94 -> 0.76, the mean error 0.59 -> 0.43 m (routes 0.203 -> 0.183 m, the turn-back walks
-    2.28 -> 0.98 m); the cost: 26.7 -> 32.4 % of the footfalls within 0.5 m flagged (the
-    bias's variance keeps the std up on the cane walks). Turns guided 54/58 either way. On the
-    suite's seeds, once: routes 0.224 -> 0.214 m, unflagged over 0.5 m 2.1 -> 1.4 %, RMS
-    1.21 -> 0.90, false alarms 26.2 -> 26.7 %, guidance unchanged (56/58 turns, 16/18 walks).
-    Bounding the bias instead (``bias_correlation_m`` 10 m, ``bias_std_mps`` 0.03) did the
-    opposite: R3-t1 11 m off unflagged at its end, 3 wrong instructions."""
+    ``bias_relative_noise_pm`` (a large learnt bias trusted less, the position module's
+    docstring) is off here: chosen at 0.05 /m on the tuning seeds (bench/calibration.py, the
+    guidance suite's 18 walks, at 3f3db95; 0.02 and 0.1 beside it) it was safer and more
+    accurate there (unflagged footfalls over 0.5 m off 0.9 -> 0.5 %, over 2 std 4.5 -> 0.9 %,
+    mean error 0.59 -> 0.43 m, routes 0.203 -> 0.183 m, R3-t1 cane meeting every bar: 15 ->
+    16 of 18 walks), at 26.7 -> 32.4 % of the footfalls within 0.5 m flagged; on the suite's
+    seeds, once, the same way for safety and accuracy (unflagged over 0.5 m 2.0 -> 1.4 %;
+    ``lodestone evaluate --suite sim`` 0.189/0.265/0.207 -> 0.186/0.238/0.203 m) but guidance
+    lost 2 of 58 turns and 2 of 18 walks meeting every bar (R1-t3 and R3-t0, typical walkers:
+    the bias's variance lifts the std over turn_std_m at their last turn, 0.44 -> 0.63 m
+    with 0.07 m along-route error), so it is not adopted. With the distance-based Q above
+    instead of the time one, 0.05 /m flags fewer (23 % within 0.5 m) but leaves 2.4 % of the
+    footfalls over 0.5 m off unflagged. Bounding the bias (``bias_correlation_m`` 10 m,
+    ``bias_std_mps`` 0.03) did worse still: R3-t1 11 m off at its end, 3 wrong instructions."""
     mts_baseline_m: float = 0.01
     """w of the MTS (thesis 3.1: 10 mm)."""
     mts_attitude: MtsAttitude = "walking"
