@@ -244,7 +244,16 @@ class FusionSettings:
     0.22/0.32/0.36 m (0.18/0.22/0.26 m without): the weaker corrections let the IMU's drift
     through. The overlap is real; what it needs is a filter whose gain keeps every match and
     whose covariance counts only the new part (the match error as a state, a Gauss-Markov in
-    the distance walked), not a larger R."""
+    the distance walked), not a larger R. Measured (bench/calibration.py, tuning seeds, at
+    3f3db95): the fused matches' error against the truth correlates 0.76/0.64/0.51/0.35/0.27
+    at 0.5/1/2/4/8 m apart (pooled over walks, so the map's own placement error, shared by
+    every walk of a route, is in the long tail), and is smaller than R says: RMS error over
+    R's sigma 0.60 along the route, 0.38 across (``cross_track_std_m`` 0.3 m for a 0.11 m
+    error). R from those figures (``cross_track_std_m`` 0.15, L 1.5 m) is safer (worst
+    unflagged error 1.43 -> 0.67 m, footfalls over 0.5 m off unflagged 5.5 -> 0.4 % of
+    them) but flags more where right (26.7 -> 37.9 % of the footfalls within 0.5 m) and
+    guides fewer turns (54 -> 51 of 58); with less Q to match (q_t 0.01-0.03 m²/s, q_s
+    0.01-0.04 m²/m) R3-t1 cane gets a wrong instruction."""
     relock_matches: int = 2
     """While the filter is uncertain (std above ``uncertain_std_m``), fuse a match only once
     this many consecutive accepted matches agree (``_relocked``); 1: fuse each at once. On the
