@@ -252,8 +252,8 @@ class FusionSettings:
     error). R from those figures (``cross_track_std_m`` 0.15, L 1.5 m) is safer (worst
     unflagged error 1.43 -> 0.67 m, footfalls over 0.5 m off unflagged 5.5 -> 0.4 % of
     them) but flags more where right (26.7 -> 37.9 % of the footfalls within 0.5 m) and
-    guides fewer turns (54 -> 51 of 58); with less Q to match (q_t 0.01-0.03 m²/s, q_s
-    0.01-0.04 m²/m) R3-t1 cane gets a wrong instruction."""
+    guides fewer turns (54 -> 51 of 58); with less Q to match (q_t 0.01-0.035 m²/s with q_s
+    0.015-0.04 m²/m), R3-t1 cane got a wrong instruction in 4 of the 5 pairs tried."""
     relock_matches: int = 2
     """While the filter is uncertain (std above ``uncertain_std_m``), fuse a match only once
     this many consecutive accepted matches agree (``_relocked``); 1: fuse each at once. On the
