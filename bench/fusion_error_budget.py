@@ -61,6 +61,7 @@ from estimator.fusion import FusedEstimator, FusionSettings  # noqa: E402
 from estimator.magmap import MagneticMap  # noqa: E402
 from estimator.matcher import Match  # noqa: E402
 from estimator.sim.building import demo_building, route_path  # noqa: E402
+from estimator.sim.gait import PROFILES  # noqa: E402
 from estimator.sim.walk import SimulatedWalk, simulate_survey, simulate_walk  # noqa: E402
 from estimator.survey import (  # noqa: E402
     SurveySettings,
@@ -213,12 +214,48 @@ class Probe:
     fused: list[tuple[float, FloatArray, int]] = field(default_factory=list)
 
 
+TRACK_BACK_M = 8.0
+"""The walk before the window's end given to the matcher as the walker's track, m."""
+
+
+def matcher_track(fe: FusedEstimator) -> tuple[FloatArray, FloatArray]:
+    """The walker's recent track as the matcher takes it (``MapMatcher.set_prior``'s
+    ``track``), from the fusion's IMU anchors: the matcher's distance at the current MTS
+    sample back ``TRACK_BACK_M``, every 0.1 m, and the IMU position there (estimator frame),
+    both in the matcher's metres (the IMU's times the fitted scale)."""
+    d, dm, k = fe._dm_d, fe._dm, fe._scale
+    arcs = np.arange(d - TRACK_BACK_M, d + 1e-9, 0.1)
+    xy = np.array([fe._imu_xy_at(float(a)) for a in arcs])
+    dist = np.asarray(dm - k * (d - arcs), dtype=np.float64)
+    return dist, k * xy
+
+
+def with_track(fe: FusedEstimator) -> None:
+    """Give every prior the matcher is set the walker's track (``matcher_track``): the
+    fusion's part of the measured corner radius (``corner_radius_from_track``), done here."""
+    m = fe.matcher
+    assert m is not None
+    set_prior, set_priors = m.set_prior, m.set_priors
+
+    def one(index: float, direction: int, std_m: float, track: Any = None) -> None:
+        set_prior(index, direction, std_m, matcher_track(fe))
+
+    def many(places: list[tuple[float, int]], std_m: float, track: Any = None) -> None:
+        set_priors(places, std_m, matcher_track(fe))
+
+    m.set_prior = one  # type: ignore[method-assign]
+    m.set_priors = many  # type: ignore[method-assign]
+
+
 def probed_run(
-    walk: SimulatedWalk, mmap: MagneticMap, settings: FusionSettings, geo: Route, oracle: str
-) -> tuple[Any, Probe]:
+    walk: SimulatedWalk, mmap: MagneticMap, settings: FusionSettings, geo: Route, oracle: str,
+    track: bool = False,
+) -> tuple[Any, Probe]:  # fmt: skip
     """The fusion of ``walk`` on ``mmap`` with probes (``oracle == "match"``: each accepted
     match's place replaced by the truth of the walker's MTS at its instant)."""
     fe = FusedEstimator(settings, mmap, device_calibration(walk), initial_pose(walk))
+    if track:
+        with_track(fe)
     tr = walk.truth
     probe = Probe()
     assert fe.matcher is not None and fe.filter is not None
@@ -228,7 +265,7 @@ def probed_run(
 
     centre = tr.mts_centre_m[:, :2]
     hint = np.interp(np.arange(centre.shape[0]), np.arange(0, centre.shape[0], 5),
-                     geo.project_track(centre[::5]))  # fmt: skip
+                     geo.project_track(centre[::5], 2.5))  # fmt: skip
     mts_arc = geo.project(centre, hint)[0]
 
     def true_mts_arc(t: float) -> float:
@@ -269,11 +306,12 @@ def _stats(x: FloatArray) -> dict[str, float]:
 
 
 def budget_walk(
-    walk: SimulatedWalk, rm: RouteMap, settings: FusionSettings, geo: Route, oracle: str
-) -> dict[str, Any]:
-    """One walk's budget (parts b–d) under ``oracle``."""
+    walk: SimulatedWalk, rm: RouteMap, settings: FusionSettings, geo: Route, oracle: str,
+    track: bool = False,
+) -> dict[str, Any]:  # fmt: skip
+    """One walk's budget (parts b–d) under ``oracle`` (``track``: ``with_track``)."""
     mmap = rm.perfect if oracle == "map" else rm.map
-    out, probe = probed_run(walk, mmap, settings, geo, oracle)
+    out, probe = probed_run(walk, mmap, settings, geo, oracle, track)
     tr = walk.truth
     idx = np.clip(tr.footfall_index.astype(np.int64), 0, len(out) - 1)
     truth = tr.footfall_xyz_m[:, :2]
@@ -376,8 +414,12 @@ def _mean_stats(parts: list[dict[str, float]]) -> dict[str, float]:
 
 def run_budget(
     routes: tuple[str, ...], trials: int, seeds: str, oracles: tuple[str, ...],
-    settings: FusionSettings | None = None,
+    settings: FusionSettings | None = None, walker_corner_radius_m: float | None = None,
+    track: bool = False,
 ) -> dict[str, Any]:  # fmt: skip
+    """``walker_corner_radius_m``: every trial's walker rounds the corners on this radius
+    (``WalkerProfile.corner_radius_m``; None: the profiles' own, 1 m); ``track``: the matcher
+    is given the walker's track with each prior (``with_track``)."""
     st = settings or FusionSettings()
     b = demo_building()
     out: dict[str, Any] = {"seeds": seeds, "trials": trials, "routes": {}}
@@ -388,11 +430,14 @@ def run_budget(
         walks = []
         for k in range(trials):
             ws, _ = _seeds(route, k, seeds)
-            walks.append(simulate_walk(b, route, TRIAL_PROFILES[k % len(TRIAL_PROFILES)], ws,
-                                       SENSORS))  # fmt: skip
+            prof = PROFILES[TRIAL_PROFILES[k % len(TRIAL_PROFILES)]]
+            if walker_corner_radius_m is not None:
+                prof = replace(prof, corner_radius_m=walker_corner_radius_m)
+            walks.append(simulate_walk(b, route, prof, ws, SENSORS))
         r: dict[str, Any] = {"placement": {**_stats(rm.error_m), "lateral": _stats(rm.lateral_m)}}
         for oracle in oracles:
-            per = [budget_walk(w, rm, oracle_settings(st, oracle), geo, oracle) for w in walks]
+            per = [budget_walk(w, rm, oracle_settings(st, oracle), geo, oracle, track)
+                   for w in walks]  # fmt: skip
             agg: dict[str, Any] = {
                 "mean_error_m": float(np.mean([p["mean_error_m"] for p in per])),
                 "per_trial_m": [round(p["mean_error_m"], 4) for p in per],
@@ -491,6 +536,18 @@ def main(argv: list[str] | None = None) -> int:
         metavar="NAME=VALUE",
         help="a FusionSettings field set to a number (repeatable), e.g. cross_track_std_m=0.15",
     )
+    ap.add_argument(
+        "--walker-corner-radius",
+        type=float,
+        default=None,
+        metavar="M",
+        help="every walker rounds the corners on this radius (default: the profiles' 1 m)",
+    )
+    ap.add_argument(
+        "--track",
+        action="store_true",
+        help="give the matcher the walker's track with each prior (its measured corner radius)",
+    )
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
     st = FusionSettings()
@@ -502,7 +559,7 @@ def main(argv: list[str] | None = None) -> int:
         st = replace(st, **{name: float(value)})  # type: ignore[arg-type]
     routes = tuple(x for x in a.routes.split(",") if x)
     oracles = tuple(x for x in a.oracles.split(",") if x)
-    r = run_budget(routes, a.trials, a.seeds, oracles, st)
+    r = run_budget(routes, a.trials, a.seeds, oracles, st, a.walker_corner_radius, a.track)
     print(json.dumps(r, indent=2) if a.json else format_budget(r))
     return 0
 

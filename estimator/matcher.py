@@ -46,6 +46,9 @@ from estimator.dtw import (
 from estimator.magmap import FeatureKind, MagneticMap
 from estimator.types import FloatArray
 
+Track = tuple[FloatArray, FloatArray]
+"""A walker's recent track: walked distance (N,), m, increasing; position (N, 2), m."""
+
 
 @dataclass(frozen=True)
 class MatcherSettings:
@@ -111,6 +114,19 @@ class MatcherSettings:
     (``_corner_warp``); 0: off (a walked metre is a metre of map)."""
     corner_max_turn_deg: float = 135.0
     """Turns sharper than this are walked to the node and back, not rounded."""
+    corner_radius_from_track: bool = True
+    """With a prior and the walker's track (:meth:`set_prior`'s ``track``): each corner the
+    window rounds is rounded at the radius the track shows (``corner_radius_on_track``: the
+    chord across the turn against the distance walked), ``corner_radius_m`` where it shows
+    no clear turn. Walkers round corners at 0.3–2 m, each his own way."""
+    corner_radius_max_m: float = 2.5
+    """The largest radius read off a track, m."""
+    corner_arm_m: float = 2.0
+    """The walk on either side of a corner's bisector whose chord measures the radius, at
+    most, m (the neighbouring corner and the track's ends cut it down)."""
+    corner_arm_min_m: float = 0.6
+    """A corner with less walk on either side of its bisector than this keeps
+    ``corner_radius_m`` (a corner being walked: its way out is not on the track yet), m."""
     scale_std: float = 0.03
     """With a prior (:meth:`set_prior`) and several ``scales``: the 1-sigma of the window's
     distance scale about 1 (the caller's distance already carries its own fitted scale), a
@@ -192,6 +208,7 @@ class MapMatcher:
         seg = np.asarray(magnetic_map.segment)
         cuts = np.flatnonzero(np.diff(seg) != 0) + 1
         self._seg_bounds = np.concatenate([[0], cuts, [len(magnetic_map)]]).astype(np.int64)
+        self._corners = self._corner_vertices()
         self._warp = self._corner_warp() if settings.corner_radius_m > 0.0 else None
         self.reset()
 
@@ -201,7 +218,7 @@ class MapMatcher:
         self._f: deque[FloatArray] = deque()
         self._next_match_m = -math.inf
         self._last: Match | None = None
-        self._prior: tuple[list[tuple[float, int]], float] | None = None
+        self._prior: tuple[list[tuple[float, int]], float, Track | None] | None = None
         if not hasattr(self, "_offset"):
             self._offset = np.zeros(self._channels)  # survives a reset: it is the device's
 
@@ -221,19 +238,26 @@ class MapMatcher:
             and (distance_m >= self._next_match_m)
         )
 
-    def set_prior(self, index: float, direction: int, std_m: float) -> None:
+    def set_prior(
+        self, index: float, direction: int, std_m: float, track: Track | None = None
+    ) -> None:
         """Where the caller's filter puts the walker for the next match: map index ``index``
         (fractional), walking ``direction`` (+1 along the map, −1 against it), 1-sigma
         ``std_m`` along the map. The next match then searches within the prior and returns
         the likelihood of the window's cost profile as a Gaussian measurement (``Match.std_m``)
-        instead of the best end and a confidence; used once, then cleared."""
+        instead of the best end and a confidence; used once, then cleared. ``track``: the
+        walker's recent track, (walked distance (N,) increasing, in the distances
+        :meth:`update` is fed, up to the next sample's; position (N, 2) in the same metres, any
+        frame): how he rounds the corners (``corner_radius_from_track``)."""
         if direction not in (1, -1):
             raise ValueError(f"direction must be +1 or -1, got {direction}")
         if not std_m > 0.0:
             raise ValueError(f"std_m must be positive, got {std_m}")
-        self._prior = ([(float(index), int(direction))], float(std_m))
+        self._prior = ([(float(index), int(direction))], float(std_m), track)
 
-    def set_priors(self, places: list[tuple[float, int]], std_m: float) -> None:
+    def set_priors(
+        self, places: list[tuple[float, int]], std_m: float, track: Track | None = None
+    ) -> None:
         """:meth:`set_prior` with several candidate places (index, direction), each the
         walker's place if he is on that place's segment (``respect_segments``: a floor map
         holds a junction's places in the chains that meet there and in the junction segments
@@ -246,7 +270,7 @@ class MapMatcher:
                 raise ValueError(f"direction must be +1 or -1, got {direction}")
         if not std_m > 0.0:
             raise ValueError(f"std_m must be positive, got {std_m}")
-        self._prior = ([(float(i), int(r)) for i, r in places], float(std_m))
+        self._prior = ([(float(i), int(r)) for i, r in places], float(std_m), track)
 
     def segment_bounds(self) -> NDArray[np.int64]:
         """(S + 1,) the first map index of each segment, then the map's length."""
@@ -278,8 +302,8 @@ class MapMatcher:
         self._next_match_m = d + st.match_every_m
         prior, self._prior = self._prior, None
         if prior is not None:
-            places, std = prior
-            return self._match_priors(d, places, std)
+            places, std, track = prior
+            return self._match_priors(d, places, std, track)
         return self._match(d)
 
     def searching_locally(self, distance_m: float) -> bool:
@@ -297,33 +321,17 @@ class MapMatcher:
         self._last = Match(float(distance_m), i, float(self.map.s_m[int(i)]), self.map.xy_at(i),
                            direction, 0.0, 1.0, "seed", True, "")  # fmt: skip
 
-    def _corner_warp(self) -> tuple[FloatArray, FloatArray]:
-        """(map arc s, walked distance w) at knots, both increasing: the distance a walker
-        covers along the map who rounds each of its corners on a circle of
-        ``corner_radius_m`` (tangent to both legs, the radius cut down where a leg is short,
-        as a walker would; turns sharper than ``corner_max_turn_deg`` are walked to the node,
-        not rounded), against the map arc of his place, the nearest point of the map's line
-        (how a survey places the field: ``estimator.survey``). Through a corner of turn θ the
-        walker covers r·θ while his place runs 2·r·tan(θ/2) along the map, jumping ahead at
-        the bisector: a window over a 90° corner holds 0.43 m more map than walking (5 % of
-        8 m), the place found 0.2 m behind without this."""
+    def _corner_vertices(self) -> list[tuple[float, float, float, float]]:
+        """The map's corners a walker rounds: (map arc s_v of the vertex, signed turn θ along
+        the map (rad, + left), room before and after it (m: 0.45 of the arc to the
+        neighbouring vertex or the segment's end, the most the rounding may take of a leg))."""
         st = self.settings
         mp = self.map
         xy = mp.position_m[:, :2]
-        r_max = st.corner_radius_m
-        s_k: list[float] = [float(mp.s_m[0])]
-        w_k: list[float] = [0.0]
-
-        def go(s_to: float) -> None:  # straight on to map arc s_to
-            if s_to > s_k[-1]:
-                w_k.append(w_k[-1] + s_to - s_k[-1])
-                s_k.append(s_to)
-
+        out: list[tuple[float, float, float, float]] = []
         for a, b in zip(self._seg_bounds[:-1].tolist(), self._seg_bounds[1:].tolist(),
                         strict=True):  # fmt: skip
-            go(float(mp.s_m[a]))
             if b - a < 3:
-                go(float(mp.s_m[b - 1]))
                 continue
             step = np.diff(xy[a:b], axis=0)
             head = np.unwrap(np.arctan2(step[:, 1], step[:, 0]))
@@ -338,35 +346,92 @@ class MapMatcher:
                     continue
                 th = float(np.sum(turn[g]))
                 sv = float(np.average(mp.s_m[a + 1 + g], weights=np.abs(turn[g])))
-                verts.append((sv, abs(th)))
+                verts.append((sv, th))
             for j, (sv, th) in enumerate(verts):
-                if th < 1e-3 or th > math.radians(st.corner_max_turn_deg):
+                if abs(th) < 1e-3 or abs(th) > math.radians(st.corner_max_turn_deg):
                     continue
                 prev_s = verts[j - 1][0] if j > 0 else float(mp.s_m[a])
                 next_s = verts[j + 1][0] if j + 1 < len(verts) else float(mp.s_m[b - 1])
-                lim = 0.45 * min(sv - prev_s, next_s - sv)
-                tan_half = math.tan(0.5 * th)
-                r = min(r_max, lim / max(tan_half, 1e-9))
-                dd = r * tan_half
-                if r <= 0.0 or sv - dd < s_k[-1]:
-                    continue
-                go(sv - dd)
-                w0 = w_k[-1]
-                for phi in np.linspace(0.0, 0.5 * th, 9)[1:]:  # the first leg's half
-                    s_k.append(sv - dd + r * math.sin(phi))
-                    w_k.append(w0 + r * phi)
-                for phi in np.linspace(0.5 * th, th, 9):  # past the bisector, the second leg
-                    s_k.append(sv + dd - r * math.sin(th - phi))
-                    w_k.append(w0 + r * phi + (1e-6 if phi == 0.5 * th else 0.0))
-            go(float(mp.s_m[b - 1]))
+                out.append((sv, th, 0.45 * (sv - prev_s), 0.45 * (next_s - sv)))
+        return out
+
+    def _corner_warp(self, radii_m: list[float] | None = None) -> tuple[FloatArray, FloatArray]:
+        """(map arc s, walked distance w) at knots, both increasing: the distance a walker
+        covers along the map who rounds each of its corners (``_corners``) on a circle of
+        ``radii_m`` (one per corner; None: ``corner_radius_m`` for all), tangent to both legs,
+        the radius cut down where a leg is short, as a walker would, against the map arc of
+        his place, the nearest point of the map's line (how a survey places the field:
+        ``estimator.survey``). Through a corner of turn θ the walker covers r·θ while his
+        place runs 2·r·tan(θ/2) along the map, jumping ahead at the bisector: a window over a
+        90° corner holds 0.43 m more map than walking (5 % of 8 m), the place found 0.2 m
+        behind without this."""
+        mp = self.map
+        s_k: list[float] = [float(mp.s_m[0])]
+        w_k: list[float] = [0.0]
+
+        def go(s_to: float) -> None:  # straight on to map arc s_to
+            if s_to > s_k[-1]:
+                w_k.append(w_k[-1] + s_to - s_k[-1])
+                s_k.append(s_to)
+
+        for j, (sv, th_signed, room_in, room_out) in enumerate(self._corners):
+            th = abs(th_signed)
+            r_want = self.settings.corner_radius_m if radii_m is None else radii_m[j]
+            tan_half = math.tan(0.5 * th)
+            r = min(r_want, min(room_in, room_out) / max(tan_half, 1e-9))
+            dd = r * tan_half
+            if r <= 0.0 or sv - dd < s_k[-1]:
+                continue
+            go(sv - dd)
+            w0 = w_k[-1]
+            for phi in np.linspace(0.0, 0.5 * th, 9)[1:]:  # the first leg's half
+                s_k.append(sv - dd + r * math.sin(phi))
+                w_k.append(w0 + r * phi)
+            for phi in np.linspace(0.5 * th, th, 9):  # past the bisector, the second leg
+                s_k.append(sv + dd - r * math.sin(th - phi))
+                w_k.append(w0 + r * phi + (1e-6 if phi == 0.5 * th else 0.0))
+        go(float(mp.s_m[-1]))
         return np.array(s_k), np.array(w_k)
 
-    def _map_arc_back(self, walked: FloatArray, index: float, direction: int) -> FloatArray:
+    def _warp_for(
+        self, d: float, index: float, direction: int, track: tuple[FloatArray, FloatArray] | None
+    ) -> tuple[FloatArray, FloatArray] | None:
+        """The corner warp for the window ending at walked distance ``d`` at map index
+        ``index`` going ``direction``: each corner the window (and the kept track) rounds at
+        the walker's own radius, measured on his track (``corner_radius_from_track``), the
+        others at ``corner_radius_m``."""
+        if self._warp is None or track is None or not self._corners:
+            return self._warp
+        st = self.settings
+        s_k, w_k = self._warp
+        i = min(max(float(index), 0.0), len(self.map) - 1.0)
+        s_end = float(np.interp(i, np.arange(len(self.map)), self.map.s_m))
+        w_end = float(np.interp(s_end, s_k, w_k))
+        radii = [st.corner_radius_m] * len(self._corners)
+        changed = False
+        for j, (sv, th, room_in, room_out) in enumerate(self._corners):
+            # The corner's bisector on the track (walked distance), by the default warp.
+            t_v = d + direction * (float(np.interp(sv, s_k, w_k)) - w_end)
+            if not d - st.window_m - 2.0 <= t_v <= d:
+                continue
+            r = corner_radius_on_track(
+                track, t_v, direction * th, room_in if direction > 0 else room_out,
+                room_out if direction > 0 else room_in, d, st,
+            )  # fmt: skip
+            if r is not None:
+                radii[j], changed = r, True
+        return self._corner_warp(radii) if changed else self._warp
+
+    def _map_arc_back(
+        self, walked: FloatArray, index: float, direction: int,
+        warp: tuple[FloatArray, FloatArray] | None = None,
+    ) -> FloatArray:  # fmt: skip
         """Walked distances before the window's end (≤ 0, m) → the map arc before the end
         (≤ 0, m, in the walking direction) of a walker at map index ``index`` walking
-        ``direction`` who rounds the map's corners (``_corner_warp``)."""
-        assert self._warp is not None
-        s_k, w_k = self._warp
+        ``direction`` who rounds the map's corners (``warp``, by default ``_corner_warp``)."""
+        warp = warp if warp is not None else self._warp
+        assert warp is not None
+        s_k, w_k = warp
         i = min(max(float(index), 0.0), len(self.map) - 1.0)
         s_end = float(np.interp(i, np.arange(len(self.map)), self.map.s_m))
         w_end = float(np.interp(s_end, s_k, w_k))
@@ -423,13 +488,15 @@ class MapMatcher:
         return out
 
     def _queries(
-        self, d: float, place: tuple[float, int] | None = None
-    ) -> list[tuple[float, FloatArray]]:
+        self, d: float, place: tuple[float, int] | None = None,
+        warp: tuple[FloatArray, FloatArray] | None = None,
+    ) -> list[tuple[float, FloatArray]]:  # fmt: skip
         """The window resampled at the map's spacing, once per distance scale (``scales``,
         nearest 1 first): (scale, query (n, K)), all of the window's n samples at scale 1; a
         scale the kept walk is too short for is left out (but the first). ``place`` (map
         index, direction) of the window's end, with ``corner_radius_m``: the walked distances
-        are turned into the map arcs a walker rounding the map's corners covers (``_warp``)."""
+        are turned into the map arcs a walker rounding the map's corners covers (``warp``, by
+        default ``_warp``)."""
         st = self.settings
         sp = self.map.spacing_m
         dist = np.fromiter(self._d, float)
@@ -439,18 +506,20 @@ class MapMatcher:
         for k in sorted(st.scales, key=lambda v: abs(v - 1.0)):
             walked = k * (dist - d)  # stretched about the end, ≤ 0
             if place is not None and self._warp is not None:
-                walked = self._map_arc_back(walked, *place)
+                walked = self._map_arc_back(walked, *place, warp)
             _, q = resample_by_distance(d + walked, f, sp)
             if not out or q.shape[0] >= n:
                 out.append((k, q[-n:] if q.shape[0] > 1 else q))
         return out
 
-    def _match_priors(self, d: float, places: list[tuple[float, int]], std_m: float) -> Match:
+    def _match_priors(
+        self, d: float, places: list[tuple[float, int]], std_m: float, track: Track | None
+    ) -> Match:
         """The best of :meth:`_match_prior` over the candidate places (``set_priors``); only
         the chosen one teaches the device's offset and becomes the last accepted match."""
         best: tuple[Match, FloatArray | None] | None = None
         for pred, direction in places:
-            got = self._match_prior(d, pred, direction, std_m)
+            got = self._match_prior(d, pred, direction, std_m, track)
             if best is None or _rank(got[0]) > _rank(best[0]):
                 best = got
         assert best is not None
@@ -462,7 +531,7 @@ class MapMatcher:
         return m
 
     def _match_prior(
-        self, d: float, pred: float, direction: int, std_m: float
+        self, d: float, pred: float, direction: int, std_m: float, track: Track | None = None
     ) -> tuple[Match, FloatArray | None]:
         """The likelihood of the cost profile within the prior (``set_prior``), as a Gaussian
         measurement: posterior ∝ exp(−(D(b) − D_min) / (2 ĉ L)) · N(b; pred, σ²) over the
@@ -472,7 +541,8 @@ class MapMatcher:
         and the window's mean residual for the offset (None: not learnt from this one)."""
         st = self.settings
         sp = self.map.spacing_m
-        queries = self._queries(d, (pred, direction))
+        use = track if st.corner_radius_from_track else None
+        queries = self._queries(d, (pred, direction), self._warp_for(d, pred, direction, use))
         n = queries[0][1].shape[0]
         M = len(self.map)
         sig = std_m / sp
@@ -625,6 +695,43 @@ class MapMatcher:
         if m.accepted:
             self._last = m
         return m
+
+
+def corner_radius_on_track(
+    track: Track, t_v: float, turn_rad: float, room_in_m: float, room_out_m: float,
+    d_end: float, settings: MatcherSettings,
+) -> float | None:  # fmt: skip
+    """The radius a walker rounded a corner on, read off his track: walked distance ``t_v`` of
+    the corner's bisector on the track, the map's turn there ``turn_rad`` in the walking sense
+    (+ left), the map's room before and after it (``MapMatcher._corner_vertices``), the
+    window's end ``d_end``. The track's positions an arm A walked before and after the
+    bisector are a chord C apart; a walker on legs at turn θ rounding on radius r has
+    C = 2 (A − r·θ/2 + r·tan(θ/2)) cos(θ/2) while A ≥ r·θ/2, else C = 2 r sin(A/r) (both on
+    the arc), rising with r: r is read off that curve. With A equal on both sides an error e
+    in the bisector's place moves C by O(e²). None (no clear turn): the arm is short, or the
+    track turns the other way or far less or more than the map."""
+    dist, xy = track
+    if dist.shape[0] < 2:
+        return None
+    st = settings
+    arm = min(st.corner_arm_m, 1.6 * room_in_m, 1.6 * room_out_m, t_v - float(dist[0]),
+              min(d_end, float(dist[-1])) - t_v)  # fmt: skip
+    if arm < st.corner_arm_min_m:
+        return None
+    at = np.array([t_v - arm, t_v, t_v + arm])
+    p = np.column_stack([np.interp(at, dist, xy[:, 0]), np.interp(at, dist, xy[:, 1])])
+    u_in, u_out = p[1] - p[0], p[2] - p[1]
+    seen = math.atan2(u_in[0] * u_out[1] - u_in[1] * u_out[0], float(u_in @ u_out))
+    th = abs(turn_rad)
+    if seen * turn_rad <= 0.0 or not 0.2 * th <= abs(seen) <= 1.5 * th:
+        return None
+    chord = float(np.linalg.norm(p[2] - p[0]))
+    r = np.linspace(0.0, st.corner_radius_max_m, 126)
+    on_legs = arm >= 0.5 * r * th
+    c_legs = 2.0 * (arm - 0.5 * r * th + r * math.tan(0.5 * th)) * math.cos(0.5 * th)
+    c_arc = 2.0 * r * np.sin(arm / np.maximum(r, 1e-9))
+    c = np.where(on_legs, c_legs, c_arc)
+    return float(np.interp(chord, c, r))
 
 
 def _rank(m: Match) -> tuple[bool, float]:

@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 
 from estimator.magmap import MagneticMap, build_map
-from estimator.matcher import MapMatcher, MatcherSettings
+from estimator.matcher import MapMatcher, MatcherSettings, corner_radius_on_track
 from estimator.quaternion import qabout_z
+from estimator.types import FloatArray
 
 
 def _line_map(xy: np.ndarray) -> MagneticMap:
@@ -66,3 +67,70 @@ def test_straight_and_curved_lines_and_turn_arounds_are_not_rounded() -> None:
     assert back._warp[0][-1] - back._warp[1][-1] == pytest.approx(0.0, abs=1e-6)
     # Off: no model, a walked metre is a metre of map.
     assert _matcher(_line_map(np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]])), 0.0)._warp is None
+
+
+def _rounded_track(
+    radius_m: float, turn_rad: float, leg_m: float = 6.0
+) -> tuple[tuple[FloatArray, FloatArray], float]:
+    """A walk along a leg, round a corner of ``turn_rad`` (+ left) on ``radius_m``, along the
+    next leg: (walked distance every 0.05 m, position (N, 2)), the bisector's walked distance."""
+    th = abs(turn_rad)
+    side = 1.0 if turn_rad > 0 else -1.0
+    w: FloatArray = np.arange(0.0, 2 * leg_m + radius_m * th, 0.05, dtype=np.float64)
+    tan_len = radius_m * math.tan(0.5 * th)
+    a = leg_m - tan_len  # the arc starts here
+    pts: list[tuple[float, float]] = []
+    for u in w.tolist():
+        if u <= a:
+            pts.append((u, 0.0))
+        elif u <= a + radius_m * th:
+            phi = (u - a) / radius_m
+            pts.append((a + radius_m * math.sin(phi), side * radius_m * (1 - math.cos(phi))))
+        else:
+            v = u - a - radius_m * th
+            x0, y0 = a + radius_m * math.sin(th), side * radius_m * (1 - math.cos(th))
+            pts.append((x0 + v * math.cos(th), y0 + side * v * math.sin(th)))
+    return (w, np.array(pts) @ np.array([[0.6, 0.8], [-0.8, 0.6]])), a + 0.5 * radius_m * th
+
+
+@pytest.mark.parametrize("radius_m", [0.0, 0.4, 1.0, 1.8])
+@pytest.mark.parametrize("turn_deg", [60.0, 90.0, -90.0, 120.0])
+def test_the_radius_is_read_off_the_walkers_track(radius_m: float, turn_deg: float) -> None:
+    st = MatcherSettings()
+    track, t_v = _rounded_track(radius_m, math.radians(turn_deg))
+    r = corner_radius_on_track(track, t_v, math.radians(turn_deg), 4.0, 4.0, track[0][-1], st)
+    assert r == pytest.approx(radius_m, abs=0.03)
+    # The bisector placed 0.2 m off (the prior's error) moves it little.
+    r2 = corner_radius_on_track(track, t_v + 0.2, math.radians(turn_deg), 4.0, 4.0,
+                                track[0][-1], st)  # fmt: skip
+    assert r2 == pytest.approx(radius_m, abs=0.1)
+
+
+def test_no_clear_turn_on_the_track_keeps_the_default() -> None:
+    st = MatcherSettings()
+    track, t_v = _rounded_track(1.0, math.radians(90.0))
+    end = track[0][-1]
+    # The track turns the other way, or not at all: no radius from it.
+    assert corner_radius_on_track(track, t_v, math.radians(-90.0), 4.0, 4.0, end, st) is None
+    straight, _ = _rounded_track(1.0, 0.0)
+    assert corner_radius_on_track(straight, t_v, math.radians(90.0), 4.0, 4.0, end, st) is None
+    # The corner is being walked (its way out not yet on the track): no radius yet.
+    assert corner_radius_on_track(track, t_v, math.radians(90.0), 4.0, 4.0, t_v + 0.3, st) is None
+
+
+def test_a_matcher_rounds_each_corner_at_the_tracks_radius() -> None:
+    mmap = _line_map(np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]]))
+    mt = _matcher(mmap)
+    (w, xy), t_v = _rounded_track(1.8, math.radians(90.0), 8.0)
+    # The window's end 3 m past the bisector, walking along the map.
+    d = t_v + 3.0
+    sel = w <= d
+    end = float(np.interp(10.0 + 1.8 + 3.0 - 1.8 * math.pi / 4, mmap.s_m,
+                          np.arange(len(mmap))))  # fmt: skip
+    warp = mt._warp_for(d, end, 1, (w[sel], xy[sel]))
+    assert warp is not None and warp is not mt._warp
+    s_k, w_k = warp
+    # Through the corner the walker covers 1.8 π/2 m of the map's 3.6 m.
+    assert s_k[-1] - w_k[-1] == pytest.approx(1.8 * (2.0 - math.pi / 2), abs=0.03)
+    # Without a track: the default radius.
+    assert mt._warp_for(d, end, 1, None) is mt._warp
