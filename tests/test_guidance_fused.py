@@ -76,21 +76,21 @@ def _turn_summary(r: GuidanceRun) -> str:
 
 
 BARS_XFAIL = {
-    # Figures of `lodestone evaluate --suite guidance --json` at 3f2ecf1 (estimator as at
-    # 8ee8ea8; its fused output has no covariance yet, notes/F_needs.md): no miss is said wrong;
-    # each is the estimate's state where a turn or the arrival falls due.
-    "R1": "fused: 14 of 16 turns guided within the bars, 2 of 4 walks meet every bar; the "
-    "misses are the last turn of R1-t1 cane and of R1-t3 typical, 'stopped' (guidance in an "
-    "uncertain spell as it fell due, the std over turn_std_m 0.5 m, flagged, though 0.18 and "
-    "0.10 m off along the route 0.5 m before it), and R1-t3's arrival, not said before the walk "
-    "ends (the 'position found' that ended the spell, 3 m before it, outlasted it)",
+    # Figures of `lodestone evaluate --suite guidance --json` at fa20701 (the same as at 8051ae3;
+    # at 3f2ecf1, with 8ee8ea8's bias noise since backed off, R1 14/16 2/4, R3 11/12 2/4). The
+    # fused output has no covariance yet (notes/F_needs.md). No miss is said wrong; each is the
+    # estimate's state where a turn or the arrival falls due.
+    "R1": "fused: 15 of 16 turns guided within the bars, 3 of 4 walks meet every bar; the miss "
+    "is R1-t1 cane's last turn, 'stopped' (guidance in an uncertain spell as it fell due: the "
+    "std, flagged, over turn_std_m 0.5 m and not back under it in time, though at 0.37 m and "
+    "0.18 m along-route error 0.5 m before the turn; with the covariance projected along the "
+    "route it is guided, 16 of 16)",
     "R2": "fused: 23 of 24 turns guided within the bars, 3 of 4 walks meet every bar; the miss "
-    "is R2-t1 cane's last turn: 'position uncertain' said at it instead (std 0.66 m, flagged, "
+    "is R2-t1 cane's last turn: 'position uncertain' said at it instead (std 0.65 m, flagged, "
     "over turn_std_m 0.5 m as it fell due; along-route error 0.19 m)",
-    "R3": "fused: 11 of 12 turns guided within the bars, 2 of 4 walks meet every bar; R3-t0 "
-    "typical's last turn 'stopped' (std 0.63 m, flagged, as it fell due) and its arrival not "
-    "said before the walk ends (as R1-t3's), and R3-t1 cane's arrival not said (the estimate "
-    "1.2-1.8 m off at the end of the walk, std 0.85-1.19 m, flagged)",
+    "R3": "fused: 12 of 12 turns guided within the bars, 3 of 4 walks meet every bar; R3-t1 "
+    "cane's arrival is not said (the estimate 1.2-1.8 m off at the end of the walk, std "
+    "0.86-1.19 m, flagged: the arrival's tolerance is 1 m)",
 }
 
 
