@@ -1,7 +1,8 @@
 """Where the fused error of the sim suite comes from (issue 4, bar 1): an error budget.
 
     .venv/bin/python bench/fusion_error_budget.py [--routes R1,R2,R3] [--trials 4]
-        [--seeds tuning|suite] [--oracles none,map,match,every1,every2] [--json]
+        [--seeds tuning|suite] [--oracles none,map,match,every1,every2]
+        [--walker-corner-radius M] [--track] [--json]
 
 Not a speed benchmark: it walks the sim suite's routes (``app.sim_suite``: the survey map, the
 trial walks, ``initial_pose``) through :class:`estimator.fusion.FusedEstimator` with probes on
@@ -25,6 +26,10 @@ Oracles (``--oracles``), each a full re-run with one part made perfect: ``map`` 
 samples placed at their true arc (the same readings, sensor noise and surveyor's sideways
 offset kept); ``match`` every accepted match's place replaced by the truth (its sigma kept);
 ``everyK`` a match every K m of walking instead of every ``match_every_m`` (0.5 m).
+``--walker-corner-radius M``: every walker rounds the corners on M (a copy of each profile;
+the simulator's profiles all round on 1 m, the matcher's ``corner_radius_m``); ``--track``:
+each prior the matcher is set comes with the walker's recent IMU track (``matcher_track``), the
+fusion's part of ``MatcherSettings.corner_radius_from_track`` done here.
 ``--seeds tuning`` (the default) are the walks and maps of ``seeds="tuning"`` in
 ``app.guidance_suite`` (7000+), not the suite's: explore on these.
 """
