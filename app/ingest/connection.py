@@ -400,7 +400,7 @@ class DeviceConnection:
                 return self.error(e, batch.seq)
             await w.wait_for_room()
         try:
-            stored = await asyncio.shield(self._store(w, batch, duplicate, received))
+            stored = await asyncio.shield(self._store(w, batch, received))
         except Exception as e:
             log.warning("session %s seq %s not stored: %s", self.session_id, batch.seq, e)
             return self.error(P.ProtocolError(
@@ -410,11 +410,31 @@ class DeviceConnection:
         metrics.batch_acked(len(batch.samples), stored[0], time.time() - received)
         return True
 
-    async def _store(self, w: SessionWorker, batch: P.Batch, duplicate: bool,
-                     received: float) -> tuple[bool, bool]:  # fmt: skip
-        """Store, then (if new) advance and queue: one unit, shielded from cancellation."""
+    def _store(self, w: SessionWorker, batch: P.Batch,
+               received: float) -> asyncio.Future[tuple[bool, bool]]:  # fmt: skip
+        """Store, then (if new) advance and queue: one unit, whatever becomes of the connection
+        awaiting it (the advance runs in the write's done callback: no task per batch)."""
         assert self.session_id is not None
-        r = await self.hub.write(raw_store_fn(self.session_id, batch))
+        out: asyncio.Future[tuple[bool, bool]] = asyncio.get_running_loop().create_future()
+
+        def done(f: asyncio.Future[repo.ChunkStored]) -> None:
+            if f.cancelled():
+                out.cancel()
+            elif f.exception() is not None:
+                out.set_exception(f.exception())  # type: ignore[arg-type]
+            else:
+                try:
+                    out.set_result(self._stored(w, batch, received, f.result()))
+                except Exception as e:  # never expected; the connection must not hang on it
+                    out.set_exception(e)
+
+        self.hub.submit(raw_store_fn(self.session_id, batch)).add_done_callback(done)
+        return out
+
+    @staticmethod
+    def _stored(w: SessionWorker, batch: P.Batch, received: float,
+                r: repo.ChunkStored) -> tuple[bool, bool]:  # fmt: skip
+        """The batch is stored (or was): advance the session and queue it for its worker."""
         stored = time.time()
         metrics.stage("stored", stored - received)
         if r.created:

@@ -151,11 +151,8 @@ class Writer:
     def submit(self, fn: WriteItem) -> asyncio.Future[Any]:
         """:meth:`write` as a future rather than a coroutine (no task needed to run it while the
         caller goes on): the same answer, or the same failure."""
-        if self.rows is not None and isinstance(fn, ROW_ITEMS) and not isinstance(fn, RawBatch) \
-                and self.rows.ready():  # fmt: skip
+        if self.rows is not None and isinstance(fn, ROW_ITEMS) and self.rows.ready():
             return self.rows.submit(fn)
-        if self.rows is not None and isinstance(fn, ROW_ITEMS):
-            return asyncio.ensure_future(self.write(fn))  # the row writer's path (raw, start-up)
         fut: asyncio.Future[Any] = asyncio.get_running_loop().create_future()
         self._pending.append((fn, fut))
         self._wake.set()
@@ -588,6 +585,10 @@ class Hub:
     async def _retry_after(self, delay_s: float, fn: WriteItem) -> Any:
         await asyncio.sleep(delay_s)
         return await self.write_retrying(fn)
+
+    def submit(self, fn: WriteItem) -> asyncio.Future[Any]:
+        """:meth:`write` as a future (Writer.submit)."""
+        return self.writer.submit(fn)
 
     async def write_retrying(self, fn: WriteItem) -> Any:
         """For the worker's own writes (track, snapshot): the raw batch is stored already, so

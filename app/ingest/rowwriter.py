@@ -102,12 +102,19 @@ class RowWriter:
             raise WriteFailedError(str(e), transient=True) from None
 
     def submit(self, row: Any) -> asyncio.Future[Any]:
-        """``write(row)`` as a future, for a row that is not a raw batch, once :meth:`ready`:
-        no task per row (a session's track row, every batch, is awaited later or not at all);
-        a ChildGoneError comes out as :meth:`write`'s WriteFailedError."""
+        """``write(row)`` as a future, once :meth:`ready`: no task per row (two rows a batch,
+        a raw batch and a track chunk); a ChildGoneError comes out as :meth:`write`'s
+        WriteFailedError."""
+        from app.ingest.hub import RawBatch
+
         out: asyncio.Future[Any] = asyncio.get_running_loop().create_future()
         try:
-            fut = self.child.send("row", (row,))
+            if isinstance(row, RawBatch) and row.batch.wire is not None:
+                fut = self.child.send("wire", (row.session_id, row.batch.wire))
+            elif isinstance(row, RawBatch):
+                fut = self.child.send("raw", (row.session_id, row.batch))
+            else:
+                fut = self.child.send("row", (row,))
         except ChildGoneError as e:
             out.set_exception(WriteFailedError(str(e), transient=True))
             return out
