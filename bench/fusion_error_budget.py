@@ -37,6 +37,7 @@ fusion's part of ``MatcherSettings.corner_radius_from_track`` done here.
 from __future__ import annotations
 
 import argparse
+import bisect
 import json
 import math
 import sys
@@ -230,7 +231,18 @@ def matcher_track(fe: FusedEstimator) -> tuple[FloatArray, FloatArray]:
     both in the matcher's metres (the IMU's times the fitted scale)."""
     d, dm, k = fe._dm_d, fe._dm, fe._scale
     arcs = np.arange(d - TRACK_BACK_M, d + 1e-9, 0.1)
-    xy = np.array([fe._imu_xy_at(float(a)) for a in arcs])
+    an_arc = fe._sync_arcs()
+    # The anchors about the track (``_imu_xy_at``'s interpolation, all at once).
+    lo = max(bisect.bisect_left(an_arc, float(arcs[0])) - 1, 0)
+    hi = min(bisect.bisect_left(an_arc, d) + 1, len(an_arc))
+    a_arc = np.array(an_arc[lo:hi])
+    a_xy = np.array([a.xy_m for a in fe._anchors[lo:hi]]).reshape(-1, 2)
+    if a_arc.size < 2:
+        xy = np.array([fe._imu_xy_at(float(a)) for a in arcs])
+    else:
+        xy = np.column_stack(
+            [np.interp(arcs, a_arc, a_xy[:, 0]), np.interp(arcs, a_arc, a_xy[:, 1])]
+        )
     dist = np.asarray(dm - k * (d - arcs), dtype=np.float64)
     return dist, k * xy
 
