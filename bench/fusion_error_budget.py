@@ -11,6 +11,7 @@ the matcher and the position filter, and splits the error against the simulator'
 (a) **map** — the survey's own placement: the arc along the route each survey MTS sample was
     mapped at (``estimator.survey.align_survey``) minus the arc of the true MTS centre at that
     instant projected on the route (+: the map holds the field ahead of where it was measured);
+    apart within 1 m of a corner (20-135°), 1-3 m past one, and elsewhere;
 (b) **match** — each accepted match's place on the map minus the true arc of the walker's MTS
     at the match's instant, in the walking sense (+: ahead), its bias and spread; less the
     map's own error at the matched place, the DTW's share; apart for windows on a straight
@@ -451,7 +452,17 @@ def run_budget(
             if walker_corner_radius_m is not None:
                 prof = replace(prof, corner_radius_m=walker_corner_radius_m)
             walks.append(simulate_walk(b, route, prof, ws, SENSORS))
-        r: dict[str, Any] = {"placement": {**_stats(rm.error_m), "lateral": _stats(rm.lateral_m)}}
+        # Each survey sample's true arc from the nearest corner (+: past it), m.
+        va = geo.corner_arcs()
+        s_true = rm.chain_s - rm.error_m
+        rel = s_true - va[np.argmin(np.abs(s_true[:, None] - va[None]), axis=1)] if va.size else (
+            np.full_like(s_true, np.inf))  # fmt: skip
+        near = np.abs(rel) <= 1.0
+        r: dict[str, Any] = {"placement": {
+            **_stats(rm.error_m), "lateral": _stats(rm.lateral_m),
+            "near_corner": _stats(rm.error_m[near]), "past_corner": _stats(
+                rm.error_m[(rel > 1.0) & (rel <= 3.0)]), "elsewhere": _stats(rm.error_m[~near]),
+        }}  # fmt: skip
         for oracle in oracles:
             per = [budget_walk(w, rm, oracle_settings(st, oracle), geo, oracle, track)
                    for w in walks]  # fmt: skip
@@ -493,7 +504,12 @@ def format_budget(r: dict[str, Any]) -> str:
         mp = rr["placement"]
         lines += ["", f"{route}: (a) map placement (mapped - true arc of the survey MTS): "
                   f"bias {_f(mp['bias'])} std {_f(mp['std'])} rms {_f(mp['rms'])}; "
-                  f"surveyor's MTS off the line rms {_f(mp['lateral']['rms'])}"]  # fmt: skip
+                  f"surveyor's MTS off the line rms {_f(mp['lateral']['rms'])}",
+                  f"  (a) within 1 m of a corner: bias {_f(mp['near_corner']['bias'])} std "
+                  f"{mp['near_corner']['std']:.3f}; 1-3 m past one: bias "
+                  f"{_f(mp['past_corner']['bias'])} std {mp['past_corner']['std']:.3f}; "
+                  f"elsewhere: bias {_f(mp['elsewhere']['bias'])} std "
+                  f"{mp['elsewhere']['std']:.3f}"]  # fmt: skip
         lines.append(f"  {'oracle':8s} {'fused':>6s} {'after':>6s} {'al.bias':>7s} {'al.std':>6s} "
                      f"{'ac.bias':>7s} {'ac.std':>6s} | {'match b':>7s} {'std':>6s} "
                      f"{'-map b':>6s} {'std':>6s} | {'z al.b':>6s} {'std':>6s} {'z ac.b':>6s} "
