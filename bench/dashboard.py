@@ -21,7 +21,9 @@ on the page, so 0 when the page shows the newest. Lines without a pose yet, afte
 busy time, and each browser's (its chromium processes summed; its GPU process, where
 SwiftShader renders and composites, and its renderer apart), from /proc, over the streaming
 wall time (100 % = one core; on a starved machine a browser uses what it is given, so also its
-WebGL frames drawn per second and its GPU process's CPU ms per frame). A protocol-level reader
+WebGL frames drawn per second and its GPU process's CPU ms per frame). The panel's text is
+applied ahead of WebGL frames (web/page_scripts.py), so how long scene messages (the marker)
+waited in viser's page queue for a frame is reported apart (p50/p95/max). A protocol-level reader
 (no browser) of the first caregiver's view gives the server's and relay's share of the lag.
 """
 
@@ -81,6 +83,32 @@ COUNT_FRAMES = """(() => {
         C.prototype[n] = function () { mark(); return f.apply(this, arguments); };
       });
   });
+})();"""
+# How long each scene message waited in viser's page queue (arrival to the frame that applied
+# it, ms): the browser's share of the marker's lag, which the panel's text no longer shows
+# (web/page_scripts.py applies GUI messages ahead of the frame). Stamped on arrival, read on
+# viser's drain (a splice of the queue's head); GUI messages are left out.
+COUNT_SCENE_WAITS = """(() => {
+  window.__sceneWaits = [];
+  var t = setInterval(function () {
+    var m = window.__viserMutable;
+    if (!m || !m.messageQueue) return;
+    clearInterval(t);
+    var q = m.messageQueue, push = q.push, splice = q.splice;
+    q.push = function () {
+      var now = performance.now();
+      for (var i = 0; i < arguments.length; i++)
+        if (arguments[i].__queuedMs === undefined) arguments[i].__queuedMs = now;
+      return push.apply(this, arguments);
+    };
+    q.splice = function () {
+      var out = splice.apply(this, arguments), now = performance.now();
+      for (var i = 0; i < out.length; i++)
+        if (out[i].__queuedMs !== undefined && !/^Gui/.test(out[i].type))
+          window.__sceneWaits.push(now - out[i].__queuedMs);
+      return out;
+    };
+  }, 20);
 })();"""
 UPDATED = re.compile(r"\*?\*?(Walker \d+)\*?\*? — .*?· updated (\d\d):(\d\d):(\d\d)\.(\d)")
 
@@ -346,6 +374,7 @@ def run_bench(walkers: int, browsers: int, seconds: float, settle_s: float = 8.0
                               if pid == top and pid not in known][:1]  # fmt: skip
                     page = b.new_context(viewport={"width": 1600, "height": 900}).new_page()
                     page.add_init_script(COUNT_FRAMES)
+                    page.add_init_script(COUNT_SCENE_WAITS)
                     _share_priority(_chromium_procs())  # (else, on a busy machine, logging in
                     # took minutes: the browsers at the default priority, the rest raised)
                     _login(page, base, user, world["names"][k])
@@ -361,6 +390,8 @@ def run_bench(walkers: int, browsers: int, seconds: float, settle_s: float = 8.0
                 reader.start()
                 cpu0, mcpu0, bcpu0 = _cpu_s(proc.pid), _machine_busy_s(), _chromium_procs()
                 frames0 = [int(page.evaluate("window.__frames")) for page in pages]
+                for page in pages:
+                    page.evaluate("window.__sceneWaits.length = 0")
                 t0 = time.monotonic()
                 streamer = threading.Thread(target=stream, daemon=True)
                 streamer.start()
@@ -391,6 +422,8 @@ def run_bench(walkers: int, browsers: int, seconds: float, settle_s: float = 8.0
                 wall = time.monotonic() - t0
                 frames = [int(page.evaluate("window.__frames")) - f0
                           for page, f0 in zip(pages, frames0, strict=True)]  # fmt: skip
+                waits = [np.asarray(page.evaluate("window.__sceneWaits"), float) / 1000.0
+                         for page in pages]  # fmt: skip
                 stop_raw.set()
                 ticks = [r[0] for r in reads[0][:: max(1, len(world["names"][0::browsers]))]]
                 cpu = _cpu_s(proc.pid) - cpu0
@@ -417,6 +450,7 @@ def run_bench(walkers: int, browsers: int, seconds: float, settle_s: float = 8.0
                             **_lag_stats(rs, published), "cpu_percent": cpu_pct,
                             "canvas_px_per_css_px": canvas_px[k],
                             "frames_per_s": round(frames[k] / wall, 1),
+                            **_wait_stats(waits[k]),
                             "gpu_cpu_ms_per_frame": round(1000.0 * bcpu[k].get("gpu-process", 0.0)
                                                           / max(frames[k], 1), 1)
                             if k < len(bcpu) else None})  # fmt: skip
@@ -465,6 +499,15 @@ def _lag_stats(reads: list[tuple[float, str, float | None]],
             "max_lag_s": round(float(np.max(a)), 3)}  # fmt: skip
 
 
+def _wait_stats(w: np.ndarray) -> dict[str, Any]:
+    """Scene messages' wait in the page's queue, s (None: the page exposed no queue)."""
+    if not len(w):
+        return {"scene_wait_p50_s": None, "scene_wait_p95_s": None, "scene_wait_max_s": None}
+    return {"scene_wait_p50_s": round(float(np.percentile(w, 50)), 3),
+            "scene_wait_p95_s": round(float(np.percentile(w, 95)), 3),
+            "scene_wait_max_s": round(float(np.max(w)), 3)}  # fmt: skip
+
+
 def _ingest_ok(r: dict[str, Any]) -> bool:
     return bool(r["p99_latency_ms"] < BAR_P99_MS and r["lost_samples"] == 0
                 and not r["failed_devices"])  # fmt: skip
@@ -496,6 +539,9 @@ def report_lines(r: dict[str, Any]) -> list[str]:
                     f"{b['gpu_cpu_ms_per_frame']} ms each")  # fmt: skip
         if b.get("canvas_px_per_css_px"):
             cpu += f"  canvas {b['canvas_px_per_css_px']:.2f} px/CSS px"
+        if b.get("scene_wait_p50_s") is not None:
+            cpu += (f"  scene queued {b['scene_wait_p50_s']:.2f}/{b['scene_wait_p95_s']:.2f}/"
+                    f"{b['scene_wait_max_s']:.2f} s (p50/p95/max)")  # fmt: skip
         lines.append(f" {b['caregiver']:<10} {b['follows']:<11} {b['reads']:>6} {b['missing']:>8} "
                      f"{b['p50_lag_s']:>10.2f} {b['p95_lag_s']:>10.2f} {b['max_lag_s']:>10.2f}  "
                      f"{'holds' if _browser_ok(b) else 'FAILS':<13}{cpu}")  # fmt: skip

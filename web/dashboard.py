@@ -44,6 +44,7 @@ from websockets.asyncio.client import connect as ws_connect
 from websockets.exceptions import ConnectionClosed
 
 from maps import repository as repo
+from web.page_scripts import GUI_FIRST_SCRIPT, SOFTWARE_WEBGL_SCRIPT
 from web.pose_shown import pose_shown
 
 log = logging.getLogger("lodestone.web")
@@ -360,11 +361,13 @@ class Dashboard:
     # -- viser's page ----------------------------------------------------------------------
     def page(self) -> bytes:
         """viser's self-contained page, fetched once from the loopback server, with the
-        reconnect script for wall screens added."""
+        reconnect script for wall screens and web/page_scripts.py's for software WebGL added."""
         if self._page is None:
             with urllib.request.urlopen(f"http://127.0.0.1:{self.port}/", timeout=10) as r:
                 html = r.read().decode("utf-8")
             html = html.replace("<title>Viser</title>", "<title>Lodestone dashboard</title>", 1)
+            # (first in the head: the canvas's WebGL context is asked for through the wrapper)
+            html = html.replace("<head>", "<head>" + SOFTWARE_WEBGL_SCRIPT + GUI_FIRST_SCRIPT, 1)
             self._page = html.replace("</head>", RECONNECT_SCRIPT + "</head>", 1).encode()
         return self._page
 

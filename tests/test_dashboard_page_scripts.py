@@ -1,0 +1,96 @@
+"""web/page_scripts.py in Debian's headless chromium (SwiftShader: software WebGL): the canvas
+made without MSAA on a software renderer, with the page's other context settings kept; and the
+GUI messages in viser's queue applied ahead of scene messages, never past a barrier (a fake of
+``window.__viserMutable``, the queue viser 1.1.1's page exposes)."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from typing import Any
+
+import pytest
+
+from tests.dashboard_support import launched_browser, new_page
+from web.page_scripts import GUI_FIRST_SCRIPT, SOFTWARE_WEBGL_SCRIPT
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[Any]:
+    yield from launched_browser()
+
+
+def _page(browser: Any, head: str) -> Any:
+    page = new_page(browser)
+    page.set_content(f"<!doctype html><html><head>{head}</head><body></body></html>")
+    return page
+
+
+def test_software_webgl_canvas_has_no_msaa_and_keeps_the_other_settings(browser: Any) -> None:
+    page = _page(browser, SOFTWARE_WEBGL_SCRIPT)
+    got = page.evaluate("""() => {
+        const gl = document.createElement('canvas').getContext('webgl2',
+            {antialias: true, preserveDrawingBuffer: true});
+        const a = gl.getContextAttributes();
+        return [window.__lodestoneSoftwareWebgl, a.antialias, a.preserveDrawingBuffer];
+    }""")
+    assert got == [True, False, True]  # SwiftShader is software; the caller's other setting kept
+
+
+FAKE_VISER = """(state) => {
+    window.__viserMutable = {
+        firstMessageBatch: state.first, getRenderRequestState: state.render,
+        messageQueue: state.queue.map(t => ({type: t})), drained: [],
+        drainMessageQueue() { this.drained.push(this.messageQueue.splice(0).map(m => m.type)); },
+    };
+}"""
+
+
+def _after(page: Any, queue: list[str], first: bool = False,
+           render: str = "ready") -> tuple[list[list[str]], list[str]]:  # fmt: skip
+    page.evaluate(FAKE_VISER, {"queue": queue, "first": first, "render": render})
+    time.sleep(0.3)  # the script looks every 50 ms
+    drained, left = page.evaluate("""() => [window.__viserMutable.drained,
+        window.__viserMutable.messageQueue.map(m => m.type)]""")  # fmt: skip
+    return drained, left
+
+
+def test_gui_messages_go_ahead_of_scene_messages_up_to_a_barrier(browser: Any) -> None:
+    page = _page(browser, GUI_FIRST_SCRIPT)
+    queue = ["SetPositionMessage", "GuiUpdateMessage", "LineSegmentsMessage", "GuiMarkdownMessage",
+             "ResetGuiMessage", "GuiUpdateMessage", "SetPositionMessage"]  # fmt: skip
+    drained, left = _after(page, queue)
+    assert drained == [["GuiUpdateMessage", "GuiMarkdownMessage"]]
+    # the scene's messages and everything from the barrier on: queued, in their order
+    assert left == ["SetPositionMessage", "LineSegmentsMessage", "ResetGuiMessage",
+                    "GuiUpdateMessage", "SetPositionMessage"]  # fmt: skip
+
+
+def test_gui_first_leaves_the_queue_alone_when_viser_is_not_ready(browser: Any) -> None:
+    page = _page(browser, GUI_FIRST_SCRIPT)
+    queue = ["SetPositionMessage", "GuiUpdateMessage"]
+    # the first batch (viser applies the root's orientation first) and a render capture
+    for first, render in ((True, "ready"), (False, "capture")):
+        assert _after(page, queue, first, render) == ([], queue)
+    # a 3D GUI element is a scene node: not moved
+    assert _after(page, ["SetPositionMessage", "Gui3DMessage"]) == (
+        [], ["SetPositionMessage", "Gui3DMessage"])  # fmt: skip
+
+
+def test_software_webgl_frames_come_at_most_at_the_cap(browser: Any) -> None:
+    from web.page_scripts import SOFTWARE_MAX_FRAMES_PER_S
+
+    page = _page(browser, SOFTWARE_WEBGL_SCRIPT)
+    frames, cancelled_ran = page.evaluate("""() => new Promise(done => {
+        let n = 0, ran = false;
+        const t0 = performance.now();
+        const id = requestAnimationFrame(() => { ran = true; });
+        cancelAnimationFrame(id);
+        (function loop() {  // a page asking for frames back to back, as viser's settle window
+            n += 1;
+            if (performance.now() - t0 < 2000) requestAnimationFrame(loop);
+            else done([n, ran]);
+        })();
+    })""")
+    assert not cancelled_ran
+    assert 2 * SOFTWARE_MAX_FRAMES_PER_S - 1 <= frames <= 2 * SOFTWARE_MAX_FRAMES_PER_S + 2

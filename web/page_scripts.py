@@ -1,0 +1,100 @@
+"""Scripts added to viser's page (``Dashboard.page``) for a browser drawing WebGL on the CPU
+(SwiftShader, llvmpipe: a wall screen or kiosk without a GPU driver; headless chromium), where
+a frame took 130-340 ms of CPU and the panel's text waited for it (bench/dashboard.py).
+
+- ``SOFTWARE_WEBGL_SCRIPT``: on a software renderer the canvas is made without multisampling
+  (MSAA), which SwiftShader resolves on the CPU at every frame, and animation frames come at
+  most ``SOFTWARE_MAX_FRAMES_PER_S`` a second; a real GPU keeps viser's antialiased canvas and
+  its frame rate, so a wall screen with one looks as before.
+- ``GUI_FIRST_SCRIPT``: viser's page applies its queued messages at the next WebGL frame (at
+  once only when a batch is GUI-only and nothing is queued before it), so the caregiver's
+  walker lines (status, position, "updated" time: DOM, not WebGL) waited for a software frame.
+  Every 50 ms, GUI messages queued ahead of the first message that is neither a GUI message nor
+  a plain scene-node update are applied at once; scene messages stay queued, in their order,
+  for the frame. A reset, a theme or anything else unknown is a barrier: nothing behind it moves.
+
+Both go in before viser's own script (the canvas's context must be asked for through the
+wrapper); they use ``window.__viserMutable``, which viser 1.1.1's page exposes for its own
+end-to-end tests (its queue, ``drainMessageQueue`` and render-request state).
+"""
+
+from __future__ import annotations
+
+SOFTWARE_MAX_FRAMES_PER_S = 2.0
+"""WebGL frames a second at most on a software renderer. viser renders on demand but, after each
+update, for 250 ms on end; the dashboard updates at 10 Hz, so a software page drew frames back
+to back and took all the CPU it was given (a cheaper frame only meant more of them)."""
+
+SOFTWARE_WEBGL_SCRIPT = """<script>
+(function () {
+  var native = HTMLCanvasElement.prototype.getContext, software = null;
+  function isSoftware() {
+    if (software !== null) return software;
+    software = false;
+    try {
+      var c = document.createElement('canvas');
+      var gl = native.call(c, 'webgl2') || native.call(c, 'webgl');
+      var info = gl && gl.getExtension('WEBGL_debug_renderer_info');
+      var r = info ? String(gl.getParameter(info.UNMASKED_RENDERER_WEBGL)) : '';
+      software = /swiftshader|llvmpipe|softpipe|software/i.test(r);
+      var lose = gl && gl.getExtension('WEBGL_lose_context');
+      if (lose) lose.loseContext();
+    } catch (e) {}
+    window.__lodestoneSoftwareWebgl = software;
+    return software;
+  }
+  HTMLCanvasElement.prototype.getContext = function (type, attrs) {
+    if ((type === 'webgl2' || type === 'webgl') && isSoftware())
+      attrs = Object.assign({}, attrs || {}, {antialias: false});
+    return native.call(this, type, attrs);
+  };
+  if (!isSoftware()) return;
+  // At most one animation frame every MIN_FRAME_MS: each frame then applies every message
+  // queued since the last (the newest state), and a frame no longer follows another at once.
+  var MIN_FRAME_MS = @MIN_FRAME_MS@, raf = window.requestAnimationFrame.bind(window);
+  var caf = window.cancelAnimationFrame.bind(window), last = -Infinity, next = 1, pending = {};
+  window.requestAnimationFrame = function (cb) {
+    var id = next++, wait = last + MIN_FRAME_MS - performance.now();
+    function ask() {
+      pending[id] = [caf, raf(function (t) {
+        delete pending[id]; last = performance.now(); cb(t); })];
+    }
+    if (wait > 0) pending[id] = [clearTimeout, setTimeout(ask, wait)]; else ask();
+    return id;
+  };
+  window.cancelAnimationFrame = function (id) {
+    var p = pending[id];
+    if (p) { p[0](p[1]); delete pending[id]; }
+  };
+})();
+</script>
+""".replace("@MIN_FRAME_MS@", str(round(1000.0 / SOFTWARE_MAX_FRAMES_PER_S)))
+
+GUI_FIRST_SCRIPT = """<script>
+(function () {
+  var GUI = new RegExp('^(Gui(?!3D)[A-Za-z0-9]*|SetGuiPanelLabel|NotificationShow|' +
+                       'NotificationUpdate|RemoveNotification)Message$');
+  var SCENE = new RegExp('^(SceneNodeUpdate|SetPosition|SetOrientation|SetSceneNodeVisibility|' +
+                         'RemoveSceneNode|LineSegments|Label|Frame|Icosphere|Image|' +
+                         'SetCamera[A-Za-z]*)Message$');
+  setInterval(function () {
+    var m = window.__viserMutable;
+    if (!m || !m.drainMessageQueue || m.firstMessageBatch || m.getRenderRequestState !== 'ready')
+      return;
+    var q = m.messageQueue, gui = [], rest = [], i = 0;
+    for (; i < q.length; i++) {
+      var t = q[i].type;
+      if (GUI.test(t)) gui.push(q[i]);
+      else if (SCENE.test(t)) rest.push(q[i]);
+      else break;
+    }
+    if (gui.length === 0) return;
+    for (; i < q.length; i++) rest.push(q[i]);
+    q.length = 0;
+    for (i = 0; i < gui.length; i++) q.push(gui[i]);
+    m.drainMessageQueue();
+    for (i = 0; i < rest.length; i++) q.push(rest[i]);
+  }, 50);
+})();
+</script>
+"""
