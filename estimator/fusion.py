@@ -322,7 +322,10 @@ class FusedPoseBatch:
     the threshold (or the start is still unknown, or a re-lock is not yet confirmed,
     ``FusionSettings.relock_confirm_m``); ``imu_position_m`` the IMU-only track placed
     in the floor frame; ``orientation`` the foot's sensor-to-floor quaternion; ``matched`` True
-    at the rows where an accepted match was fused."""
+    at the rows where an accepted match was fused; ``position_cov_m2`` (N, 3) the horizontal
+    covariance [P_xx, P_xy, P_yy] in m² (NaN where not placed; P_xx + P_yy = std²), for a
+    1-sigma along or across a route; ``unconfirmed`` the rows flagged for a re-lock not yet
+    confirmed (part of ``uncertain``)."""
 
     t_s: FloatArray
     position_m: FloatArray
@@ -333,6 +336,8 @@ class FusedPoseBatch:
     orientation: FloatArray
     stance: NDArray[np.bool_]
     matched: NDArray[np.bool_]
+    position_cov_m2: FloatArray
+    unconfirmed: NDArray[np.bool_]
 
     def __len__(self) -> int:
         return int(self.t_s.shape[0])
@@ -341,14 +346,16 @@ class FusedPoseBatch:
     def empty() -> FusedPoseBatch:
         z3 = np.zeros((0, 3))
         b = np.zeros(0, dtype=np.bool_)
-        return FusedPoseBatch(np.zeros(0), z3, np.zeros(0), b, z3, z3, np.zeros((0, 4)), b, b)
+        return FusedPoseBatch(np.zeros(0), z3, np.zeros(0), b, z3, z3, np.zeros((0, 4)), b, b,
+                              z3, b)  # fmt: skip
 
     @staticmethod
     def concatenate(parts: list[FusedPoseBatch]) -> FusedPoseBatch:
         if not parts:
             return FusedPoseBatch.empty()
         names = ("t_s", "position_m", "position_std_m", "uncertain", "imu_position_m",
-                 "velocity_mps", "orientation", "stance", "matched")  # fmt: skip
+                 "velocity_mps", "orientation", "stance", "matched", "position_cov_m2",
+                 "unconfirmed")  # fmt: skip
         return FusedPoseBatch(*(np.concatenate([getattr(p, n) for p in parts]) for n in names))
 
 
@@ -424,6 +431,7 @@ class _Emitted(NamedTuple):
     yaw0: float
     xy0: FloatArray
     unconfirmed: bool = False  # a re-lock not yet confirmed (``relock_confirm_m``): uncertain
+    cov_m2: FloatArray | None = None  # (rows, 3) [P_xx, P_xy, P_yy]; None: not placed
 
 
 @dataclass
@@ -1429,12 +1437,13 @@ class FusedEstimator:
         # displacement per Δt (Eq. 13b), P⁻ = A P Aᵀ + Q.
         ct, st_ = math.cos(self._yaw0 + self._track_yaw), math.sin(self._yaw0 + self._track_yaw)
         R = self._scale * np.array([[ct, -st_], [st_, ct]])  # with the fitted scale
-        pos, std, k = f.predict_track(t, xy, self._f_t, self._f_xy, R)
+        cov = np.empty((t.shape[0], 3))
+        pos, std, k = f.predict_track(t, xy, self._f_t, self._f_xy, R, cov)
         if k >= 0:
             self._f_t, self._f_xy = float(t[k]), xy[k].copy()
         matched, self._matched_pending = self._matched_pending, False
         unconfirmed = math.isfinite(self._relock_at_m)
-        return _Emitted(pb, i0, i1, pos, std, matched, self._yaw0, self._xy0, unconfirmed)
+        return _Emitted(pb, i0, i1, pos, std, matched, self._yaw0, self._xy0, unconfirmed, cov)
 
     def _assemble(self, parts: list[_Emitted]) -> FusedPoseBatch:
         """Fused poses of emitted rows; elementwise, so runs of rows placed alike (the same
@@ -1473,6 +1482,7 @@ class FusedEstimator:
         matched = np.zeros(n, dtype=np.bool_)
         placed = np.zeros(n, dtype=np.bool_)
         unconfirmed = np.zeros(n, dtype=np.bool_)
+        cov = np.full((n, 3), np.nan)
         k = 0
         for e in parts:
             m = e.i1 - e.i0
@@ -1483,12 +1493,15 @@ class FusedEstimator:
                 matched[k] = e.matched
                 placed[k : k + m] = True
                 unconfirmed[k : k + m] = e.unconfirmed
+                if e.cov_m2 is not None:
+                    cov[k : k + m] = e.cov_m2
             k += m
         if st.snap_to_map_m > 0.0 and placed.any():
             pos[placed, :2] = self._snap(pos[placed, :2], std[placed])
         uncertain = ~(std <= st.uncertain_std_m) | unconfirmed
         stance = np.concatenate([e.pb.stance[e.i0 : e.i1] for e in parts])
-        return FusedPoseBatch(t, pos, std, uncertain, imu_floor, vel, q, stance, matched)
+        return FusedPoseBatch(t, pos, std, uncertain, imu_floor, vel, q, stance, matched, cov,
+                              unconfirmed)  # fmt: skip
 
     def _snap(self, xy: FloatArray, std: FloatArray) -> FloatArray:
         assert self.map is not None

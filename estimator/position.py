@@ -203,16 +203,18 @@ class PositionFilter:
 
     def predict_track(
         self, t_s: FloatArray, track_m: FloatArray, t0_s: float, track0_m: FloatArray,
-        rotation: FloatArray,
+        rotation: FloatArray, cov_out: FloatArray | None = None,
     ) -> tuple[FloatArray, FloatArray, int]:  # fmt: skip
         """The time updates (:meth:`predict`) along a track, one per row, in one call: row j's
         u = rotation (track_j − track_prev) / Δt (the ZUPT displacement per Δt, Eq. 13b), Δt =
         t_j − t_prev, from (``t0_s``, ``track0_m``) for the first row; a row with Δt ≤ 0 is held
         (no update, it does not become the previous row). Returns the position (n, axes) and
         :attr:`position_std_m` (n,) after each row, and the index of the last row used (−1:
-        none). The same equations as :meth:`predict` written out per element (the covariance
-        stays whole, axes coupled by earlier updates): equal to it up to rounding (the matrix
-        products there may use fused multiply-adds)."""
+        none); ``cov_out`` (n, 3), when given, gets each row's horizontal covariance
+        [P_xx, P_xy, P_yy] in m² (its trace is the std²: what guidance projects on a route's
+        leg, the along- and across-route 1-sigma). The same equations as :meth:`predict`
+        written out per element (the covariance stays whole, axes coupled by earlier updates):
+        equal to it up to rounding (the matrix products there may use fused multiply-adds)."""
         n = self.settings.axes
         t = np.ascontiguousarray(t_s, dtype=np.float64)
         tr = np.ascontiguousarray(track_m, dtype=np.float64)
@@ -232,8 +234,11 @@ class PositionFilter:
                           st.bias_noise_m2ps2pm, st.heading_error_std_rad**2,
                           st.scale_error_std**2, st.bias_correlation_m,
                           st.bias_std_mps, st.bias_relative_noise_pm])  # fmt: skip
+        cov = np.empty((t.shape[0], 3)) if cov_out is None else cov_out
+        if cov.shape != (t.shape[0], 3) or cov.dtype != np.float64 or not cov.flags.c_contiguous:
+            raise ValueError(f"cov_out must be a C-contiguous float64 ({t.shape[0]}, 3) array")
         last = _predict_track(self.x, self.C, self.walked_m, t, tr, float(t0_s), tr0, rot, noise,
-                              pos, std)  # fmt: skip
+                              pos, std, cov)  # fmt: skip
         return pos, std, last
 
     def update(self, position_m: FloatArray, std_m: float) -> FloatArray:
@@ -298,6 +303,7 @@ def _predict_track(
     noise: FloatArray,
     pos_out: FloatArray,
     std_out: FloatArray,
+    cov_out: FloatArray,
 ) -> int:
     """:meth:`PositionFilter.predict_track`'s loop; x (axes, 2), C (2 axes)² and walked (axes,)
     in place. ``noise``: q_t, q_s, q_bt, q_bs, σ_ψ², σ_k², L_b, σ_b, q_br (the module
@@ -370,4 +376,7 @@ def _predict_track(
         for a in range(n):
             pos_out[j, a] = x[a, 0]
         std_out[j] = math.sqrt(C[0, 0] + C[2, 2])
+        cov_out[j, 0] = C[0, 0]
+        cov_out[j, 1] = C[0, 2]
+        cov_out[j, 2] = C[2, 2]
     return last

@@ -94,6 +94,16 @@ def test_streaming_equals_batch_and_snapshot_restores() -> None:
     np.testing.assert_array_equal(streamed.t_s, batch.t_s)
     np.testing.assert_allclose(streamed.position_m, batch.position_m, atol=1e-9)
     np.testing.assert_array_equal(streamed.uncertain, batch.uncertain)
+    np.testing.assert_allclose(streamed.position_cov_m2, batch.position_cov_m2, atol=1e-12)
+    np.testing.assert_array_equal(streamed.unconfirmed, batch.unconfirmed)
+    # The covariance guidance projects on a leg is the one the std sums: P_xx + P_yy = std²,
+    # positive semi-definite, NaN exactly where the walker is not placed.
+    placed = np.isfinite(batch.position_std_m)
+    xx, xy, yy = batch.position_cov_m2[placed].T
+    np.testing.assert_allclose(xx + yy, batch.position_std_m[placed] ** 2, rtol=1e-12)
+    assert np.all(xx > 0) and np.all(yy > 0) and np.all(xy * xy <= xx * yy * (1 + 1e-9))
+    assert np.all(np.isnan(batch.position_cov_m2[~placed]))
+    assert not np.any(batch.unconfirmed & ~batch.uncertain)
     # The flag is the filter's std against the threshold, and also raised after a re-lock until
     # a match a window later confirms it (``relock_confirm_m``); the std grows between matches.
     th = FusedEstimator(None, mm).settings.uncertain_std_m

@@ -76,15 +76,10 @@ def _turn_summary(r: GuidanceRun) -> str:
 
 
 BARS_XFAIL = {
-    # Figures of `lodestone evaluate --suite guidance --json` at fa20701 (the same as at 8051ae3;
-    # at 3f2ecf1, with 8ee8ea8's bias noise since backed off, R1 14/16 2/4, R3 11/12 2/4). The
-    # fused output has no covariance yet (notes/F_needs.md). No miss is said wrong; each is the
-    # estimate's state where a turn or the arrival falls due.
-    "R1": "fused: 15 of 16 turns guided within the bars, 3 of 4 walks meet every bar; the miss "
-    "is R1-t1 cane's last turn, 'stopped' (guidance in an uncertain spell as it fell due: the "
-    "std, flagged, over turn_std_m 0.5 m and not back under it in time, though at 0.37 m and "
-    "0.18 m along-route error 0.5 m before the turn; with the covariance projected along the "
-    "route it is guided, 16 of 16)",
+    # Figures of `lodestone evaluate --suite guidance --json` at fa20701 (the same as at 8051ae3).
+    # R1 meets every bar since the fused output carries its covariance and guidance judges a
+    # turn by the 1-sigma along the route. No miss is said wrong; each is the estimate's state
+    # where a turn or the arrival falls due.
     "R2": "fused: 23 of 24 turns guided within the bars, 3 of 4 walks meet every bar; the miss "
     "is R2-t1 cane's last turn: 'position uncertain' said at it instead (std 0.65 m, flagged, "
     "over turn_std_m 0.5 m as it fell due; along-route error 0.19 m)",
@@ -96,8 +91,8 @@ BARS_XFAIL = {
 
 @pytest.mark.parametrize(
     "route",
-    [pytest.param(r, marks=pytest.mark.xfail(strict=True, reason=BARS_XFAIL[r]))
-     for r in ("R1", "R2", "R3")],
+    [pytest.param(r, marks=[pytest.mark.xfail(strict=True, reason=BARS_XFAIL[r])]
+                  if r in BARS_XFAIL else []) for r in ("R1", "R2", "R3")],
 )  # fmt: skip
 def test_every_turn_and_arrival_guided_within_the_bars(route: str) -> None:
     runs = _runs(route)

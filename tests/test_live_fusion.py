@@ -170,6 +170,12 @@ def test_a_walk_on_a_mapped_floor_is_fused_live(mapped: tuple[Server, dict[str, 
         assert k in track, k
     # Poses carry the fusion's flag and std; matches were fused.
     assert poses and all("uncertain" in p for p in poses)
+    # ... and the horizontal covariance guidance projects on a route's leg (trace = std²).
+    placed = [p for p in poses if p["position_m"] is not None and p["position_std_m"] is not None]
+    assert placed and all(isinstance(p["unconfirmed"], bool) for p in poses)
+    for p in placed:
+        xx, xy, yy = p["position_cov_m2"]
+        assert xx + yy == pytest.approx(p["position_std_m"] ** 2, rel=1e-9) and xy * xy <= xx * yy
     assert int(np.sum(track["matched"])) >= 10
     # The session records the map it used (edge ids, versions) for a replay.
     from maps import repository as repo

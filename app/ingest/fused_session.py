@@ -134,6 +134,8 @@ class LiveFusion:
         self._offset: np.ndarray | None = None
         self._std = math.inf
         self._uncertain = True
+        self._cov: list[float] | None = None  # [P_xx, P_xy, P_yy] m² of the last fused row
+        self._unconfirmed = False
         # The walking direction from the IMU-only track (app.guidance.heading): a map-matched
         # position can follow the map onwards after a U-turn; the IMU's own track turns round.
         self._travel = TravelHeading()
@@ -163,7 +165,9 @@ class LiveFusion:
 
     def pose_message(self, info: Any, poses: FusedPoseBatch, seq: int) -> dict[str, Any] | None:
         """The newest pose in the floor frame (as compute.pose_message's), with the fusion's
-        ``position_std_m`` and ``uncertain``; None before anything can be said."""
+        ``position_std_m``, ``uncertain``, its horizontal covariance ``position_cov_m2``
+        ([P_xx, P_xy, P_yy] m², floor frame; None unplaced) and ``unconfirmed`` (the flag is a
+        re-lock not yet confirmed); None before anything can be said."""
         if len(poses):
             i = len(poses) - 1
             pos = poses.position_m[i]
@@ -183,6 +187,9 @@ class LiveFusion:
             d = pos[:2] - poses.imu_position_m[i, :2]
             self._offset = d.copy() if np.all(np.isfinite(d)) else None
             self._std, self._uncertain = std, unc
+            c = poses.position_cov_m2[i]
+            self._cov = [float(v) for v in c] if np.all(np.isfinite(c)) else None
+            self._unconfirmed = bool(poses.unconfirmed[i])
         else:
             prov = self.est.imu.provisional()
             if prov is None or self._offset is None:
@@ -205,7 +212,8 @@ class LiveFusion:
             "heading_rad": heading, "travel_heading_rad": travel,
             "orientation": [float(v) for v in q],
             "position_std_m": _num(std), "uncertain": unc or not placed, "stance": stance,
-            "final": final,
+            "final": final, "position_cov_m2": self._cov if placed else None,
+            "unconfirmed": self._unconfirmed,
         }  # fmt: skip
 
 

@@ -84,7 +84,8 @@ class SessionGuide:
         travel = float(h) if h is not None and math.isfinite(float(h)) else None
         pose = GuidancePose(t, (x, y), None, std if math.isfinite(std) else math.inf,
                             bool(msg.get("uncertain", False)), self.level,
-                            travel_heading_rad=travel)  # fmt: skip
+                            travel_heading_rad=travel, position_cov_m2=_cov(msg),
+                            unconfirmed=bool(msg.get("unconfirmed", False)))  # fmt: skip
         async with self.lock:
             if self.last_t_s is not None and t <= self.last_t_s:
                 return
@@ -143,3 +144,17 @@ def _jsonable(v: Any) -> Any:
     except (TypeError, ValueError):
         return str(v)
     return f if math.isfinite(f) else None
+
+
+def _cov(msg: dict[str, Any]) -> tuple[float, float, float] | None:
+    """A pose message's ``position_cov_m2`` [P_xx, P_xy, P_yy] m² (the fused estimator's), or
+    None where it has none or it is not a finite, positive semi-definite covariance."""
+    c = msg.get("position_cov_m2")
+    if not isinstance(c, (list, tuple)) or len(c) != 3:
+        return None
+    try:
+        xx, xy, yy = (float(v) for v in c)
+    except (TypeError, ValueError):
+        return None
+    ok = all(math.isfinite(v) for v in (xx, xy, yy)) and xx >= 0 and yy >= 0 and xy * xy <= xx * yy
+    return (xx, xy, yy) if ok else None
