@@ -2,7 +2,7 @@
 
     .venv/bin/python bench/fusion_error_budget.py [--routes R1,R2,R3] [--trials 4]
         [--seeds tuning|suite] [--oracles none,map,match,every1,every2]
-        [--walker-corner-radius M] [--track] [--json]
+        [--survey NAME=V] [--walker-corner-radius M] [--track] [--json]
 
 Not a speed benchmark: it walks the sim suite's routes (``app.sim_suite``: the survey map, the
 trial walks, ``initial_pose``) through :class:`estimator.fusion.FusedEstimator` with probes on
@@ -175,7 +175,9 @@ class RouteMap:
         return out
 
 
-def route_map(route: str, seed: int, settings: FusionSettings) -> RouteMap:
+def route_map(
+    route: str, seed: int, settings: FusionSettings, survey: dict[str, float] | None = None
+) -> RouteMap:
     """``app.sim_suite.route_map``'s map, rebuilt step by step so that the survey samples'
     placement can be compared with the truth, and the same map with every sample at its true
     arc (the ``map`` oracle)."""
@@ -184,6 +186,7 @@ def route_map(route: str, seed: int, settings: FusionSettings) -> RouteMap:
     geo = Route.of(rp.xy_m[:, :2])
     sv = simulate_survey(b, route, seed, SENSORS)
     st = SurveySettings(fusion=settings, spacing_m=0.1, placement="track")
+    st = replace(st, **(survey or {}))  # type: ignore[arg-type]
     node_s = np.asarray(rp.node_arc_m, dtype=np.float64)
     stretches = [polyline_between(rp.xy_m, float(a), float(c))
                  for a, c in zip(node_s[:-1], node_s[1:], strict=True)]  # fmt: skip
@@ -433,18 +436,19 @@ def _mean_stats(parts: list[dict[str, float]]) -> dict[str, float]:
 def run_budget(
     routes: tuple[str, ...], trials: int, seeds: str, oracles: tuple[str, ...],
     settings: FusionSettings | None = None, walker_corner_radius_m: float | None = None,
-    track: bool = False,
+    track: bool = False, survey: dict[str, float] | None = None,
 ) -> dict[str, Any]:  # fmt: skip
     """``walker_corner_radius_m``: every trial's walker rounds the corners on this radius
     (``WalkerProfile.corner_radius_m``; None: the profiles' own, 1 m); ``track``: the matcher
-    is given the walker's track with each prior (``with_track``)."""
+    is given the walker's track with each prior (``with_track``); ``survey``: SurveySettings
+    fields of the maps' survey."""
     st = settings or FusionSettings()
     b = demo_building()
     out: dict[str, Any] = {"seeds": seeds, "trials": trials, "routes": {}}
     for route in routes:
         geo = Route.of(route_path(b, route).xy_m[:, :2])
         _, map_seed = _seeds(route, 0, seeds)
-        rm = route_map(route, map_seed, st)
+        rm = route_map(route, map_seed, st, survey)
         walks = []
         for k in range(trials):
             ws, _ = _seeds(route, k, seeds)
@@ -570,6 +574,13 @@ def main(argv: list[str] | None = None) -> int:
         help="a FusionSettings field set to a number (repeatable), e.g. cross_track_std_m=0.15",
     )
     ap.add_argument(
+        "--survey",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="a SurveySettings field of the maps' survey set to a number, e.g. mts_right_m=0.1",
+    )
+    ap.add_argument(
         "--walker-corner-radius",
         type=float,
         default=None,
@@ -592,7 +603,8 @@ def main(argv: list[str] | None = None) -> int:
         st = replace(st, **{name: float(value)})  # type: ignore[arg-type]
     routes = tuple(x for x in a.routes.split(",") if x)
     oracles = tuple(x for x in a.oracles.split(",") if x)
-    r = run_budget(routes, a.trials, a.seeds, oracles, st, a.walker_corner_radius, a.track)
+    survey = {n: float(v) for n, _, v in (x.partition("=") for x in a.survey)}
+    r = run_budget(routes, a.trials, a.seeds, oracles, st, a.walker_corner_radius, a.track, survey)
     print(json.dumps(r, indent=2) if a.json else format_budget(r))
     return 0
 

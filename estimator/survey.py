@@ -75,6 +75,13 @@ class SurveySettings:
     """A surveyor presses the mark this long after the body passes the node (reaction time)."""
     mts_ahead_m: float = 0.35
     """The hand-held MTS is carried this far ahead of the body along the walk."""
+    mts_right_m: float = 0.0
+    """``track``: the MTS is carried this far right of the placed track (the foot IMU's, put
+    on the plan's lines), m; − left. Near a corner the plan's arc of a point off the line
+    turns on its side: the simulated surveyor's hand 0.2 m right of his body, his foot IMU
+    0.09 m right, 0.1 here takes the placement's std within 1 m of a corner from 0.15/0.16/
+    0.15 to 0.08/0.14/0.12 m (tuning maps; suite maps 0.19/0.18/0.16 → 0.13/0.13/0.13, the
+    fused error unchanged within its noise). 0: the hand is not known."""
     mts_height_m: float = 1.0
     """Height of the MTS above the floor (the map's z; informative)."""
     mts_noise_ut: float = 0.6
@@ -392,7 +399,9 @@ def _track_chain(
     b = np.concatenate([b1, w2 * b2, np.zeros(2 * K)])
     T = np.linalg.lstsq(A, b, rcond=None)[0].reshape(K, 2)
     body = P + W @ T
-    mts = body + st.mts_ahead_m * np.column_stack([np.cos(mts_yaw), np.sin(mts_yaw)])
+    fwd = np.column_stack([np.cos(mts_yaw), np.sin(mts_yaw)])
+    right = np.column_stack([fwd[:, 1], -fwd[:, 0]])
+    mts = body + st.mts_ahead_m * fwd + st.mts_right_m * right
     return _project_near(chain_xy, mts, c_body + st.mts_ahead_m, 1.5)
 
 
