@@ -94,3 +94,17 @@ def test_software_webgl_frames_come_at_most_at_the_cap(browser: Any) -> None:
     })""")
     assert not cancelled_ran
     assert 2 * SOFTWARE_MAX_FRAMES_PER_S - 1 <= frames <= 2 * SOFTWARE_MAX_FRAMES_PER_S + 2
+
+
+def test_software_webgl_frames_are_not_capped_while_the_page_is_used(browser: Any) -> None:
+    from web.page_scripts import SOFTWARE_MAX_FRAMES_PER_S
+
+    page = _page(browser, SOFTWARE_WEBGL_SCRIPT)
+    page.evaluate("""() => { window.__n = 0; (function loop() { window.__n += 1;
+        requestAnimationFrame(loop); })(); }""")  # fmt: skip
+    time.sleep(0.5)
+    n0 = page.evaluate("window.__n")
+    for i in range(20):  # 2 s of the mouse moving over the page
+        page.mouse.move(100 + 10 * i, 100)
+        time.sleep(0.1)
+    assert page.evaluate("window.__n") - n0 > 2 * SOFTWARE_MAX_FRAMES_PER_S + 4

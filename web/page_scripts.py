@@ -4,8 +4,9 @@ a frame took 130-340 ms of CPU and the panel's text waited for it (bench/dashboa
 
 - ``SOFTWARE_WEBGL_SCRIPT``: on a software renderer the canvas is made without multisampling
   (MSAA), which SwiftShader resolves on the CPU at every frame, and animation frames come at
-  most ``SOFTWARE_MAX_FRAMES_PER_S`` a second; a real GPU keeps viser's antialiased canvas and
-  its frame rate, so a wall screen with one looks as before.
+  most ``SOFTWARE_MAX_FRAMES_PER_S`` a second while nobody uses the page (a watching wall
+  screen); a real GPU keeps viser's antialiased canvas and its frame rate, so a wall screen with
+  one looks as before.
 - ``GUI_FIRST_SCRIPT``: viser's page applies its queued messages at the next WebGL frame (at
   once only when a batch is GUI-only and nothing is queued before it), so the caregiver's
   walker lines (status, position, "updated" time: DOM, not WebGL) waited for a software frame.
@@ -52,16 +53,28 @@ SOFTWARE_WEBGL_SCRIPT = """<script>
   // At most one animation frame every MIN_FRAME_MS: each frame then applies every message
   // queued since the last (the newest state), and a frame no longer follows another at once.
   var MIN_FRAME_MS = @MIN_FRAME_MS@, raf = window.requestAnimationFrame.bind(window);
+  // Not while someone uses the page (pointer, wheel, keys, and 1 s after): viser's hover and
+  // clicks on scene nodes are worked out per frame.
   var caf = window.cancelAnimationFrame.bind(window), last = -Infinity, next = 1, pending = {};
+  var busyUntil = -Infinity, asks = {};
   window.requestAnimationFrame = function (cb) {
-    var id = next++, wait = last + MIN_FRAME_MS - performance.now();
+    var id = next++, now = performance.now();
+    var wait = now < busyUntil ? 0 : last + MIN_FRAME_MS - now;
     function ask() {
+      delete asks[id];
       pending[id] = [caf, raf(function (t) {
         delete pending[id]; last = performance.now(); cb(t); })];
     }
-    if (wait > 0) pending[id] = [clearTimeout, setTimeout(ask, wait)]; else ask();
+    if (wait > 0) { pending[id] = [clearTimeout, setTimeout(ask, wait)]; asks[id] = ask; }
+    else ask();
     return id;
   };
+  ['pointerdown', 'pointermove', 'pointerup', 'wheel', 'keydown'].forEach(function (e) {
+    window.addEventListener(e, function () {
+      busyUntil = performance.now() + 1000;
+      Object.keys(asks).forEach(function (id) { clearTimeout(pending[id][1]); asks[id](); });
+    }, {capture: true, passive: true});
+  });
   window.cancelAnimationFrame = function (id) {
     var p = pending[id];
     if (p) { p[0](p[1]); delete pending[id]; }
