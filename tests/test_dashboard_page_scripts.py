@@ -12,7 +12,7 @@ from typing import Any
 import pytest
 
 from tests.dashboard_support import launched_browser, new_page
-from web.page_scripts import GUI_FIRST_SCRIPT, SOFTWARE_WEBGL_SCRIPT
+from web.page_scripts import GUI_FIRST_SCRIPT, SOFTWARE_WEBGL_SCRIPT, software_webgl_script
 
 
 @pytest.fixture(scope="module")
@@ -80,7 +80,7 @@ def test_gui_first_leaves_the_queue_alone_when_viser_is_not_ready(browser: Any) 
 def test_software_webgl_frames_come_at_most_at_the_cap(browser: Any) -> None:
     from web.page_scripts import SOFTWARE_MAX_FRAMES_PER_S
 
-    page = _page(browser, SOFTWARE_WEBGL_SCRIPT)
+    page = _page(browser, software_webgl_script(start_uncapped_s=0.0))
     frames, cancelled_ran = page.evaluate("""() => new Promise(done => {
         let n = 0, ran = false;
         const t0 = performance.now();
@@ -99,7 +99,7 @@ def test_software_webgl_frames_come_at_most_at_the_cap(browser: Any) -> None:
 def test_software_webgl_frames_are_not_capped_while_the_page_is_used(browser: Any) -> None:
     from web.page_scripts import SOFTWARE_MAX_FRAMES_PER_S
 
-    page = _page(browser, SOFTWARE_WEBGL_SCRIPT)
+    page = _page(browser, software_webgl_script(start_uncapped_s=0.0))
     page.evaluate("""() => { window.__n = 0; (function loop() { window.__n += 1;
         requestAnimationFrame(loop); })(); }""")  # fmt: skip
     time.sleep(0.5)

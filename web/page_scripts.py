@@ -26,7 +26,20 @@ SOFTWARE_MAX_FRAMES_PER_S = 2.0
 update, for 250 ms on end; the dashboard updates at 10 Hz, so a software page drew frames back
 to back and took all the CPU it was given (a cheaper frame only meant more of them)."""
 
-SOFTWARE_WEBGL_SCRIPT = """<script>
+SOFTWARE_START_UNCAPPED_S = 15.0
+"""Seconds after the page loads before the cap applies (viser builds the scene meanwhile)."""
+
+
+def software_webgl_script(start_uncapped_s: float = SOFTWARE_START_UNCAPPED_S) -> str:
+    """``SOFTWARE_WEBGL_SCRIPT`` with another start (tests: 0)."""
+    min_frame_ms = round(1000.0 / SOFTWARE_MAX_FRAMES_PER_S)
+    start_ms = round(1000.0 * start_uncapped_s)
+    return _SOFTWARE_WEBGL.replace("@MIN_FRAME_MS@", str(min_frame_ms)).replace(
+        "@START_UNCAPPED_MS@", str(start_ms)
+    )
+
+
+_SOFTWARE_WEBGL = """<script>
 (function () {
   var native = HTMLCanvasElement.prototype.getContext, software = null;
   function isSoftware() {
@@ -54,9 +67,10 @@ SOFTWARE_WEBGL_SCRIPT = """<script>
   // queued since the last (the newest state), and a frame no longer follows another at once.
   var MIN_FRAME_MS = @MIN_FRAME_MS@, raf = window.requestAnimationFrame.bind(window);
   // Not while someone uses the page (pointer, wheel, keys, and 1 s after): viser's hover and
-  // clicks on scene nodes are worked out per frame.
+  // clicks on scene nodes are worked out per frame; nor in the first 15 s, while viser builds
+  // the scene (its labels' glyph atlases and fade-in take frames).
   var caf = window.cancelAnimationFrame.bind(window), last = -Infinity, next = 1, pending = {};
-  var busyUntil = -Infinity, asks = {};
+  var busyUntil = performance.now() + @START_UNCAPPED_MS@, asks = {};
   window.requestAnimationFrame = function (cb) {
     var id = next++, now = performance.now();
     var wait = now < busyUntil ? 0 : last + MIN_FRAME_MS - now;
@@ -81,7 +95,8 @@ SOFTWARE_WEBGL_SCRIPT = """<script>
   };
 })();
 </script>
-""".replace("@MIN_FRAME_MS@", str(round(1000.0 / SOFTWARE_MAX_FRAMES_PER_S)))
+"""
+SOFTWARE_WEBGL_SCRIPT = software_webgl_script()
 
 GUI_FIRST_SCRIPT = """<script>
 (function () {
