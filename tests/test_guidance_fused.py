@@ -76,16 +76,16 @@ def _turn_summary(r: GuidanceRun) -> str:
 
 
 BARS_XFAIL = {
-    # Figures of `lodestone evaluate --suite guidance --json` at fa20701 (the same as at 8051ae3).
-    # R1 meets every bar since the fused output carries its covariance and guidance judges a
-    # turn by the 1-sigma along the route. No miss is said wrong; each is the estimate's state
-    # where a turn or the arrival falls due.
+    # Figures of `lodestone evaluate --suite guidance --json` at 2bec8a8. R1 meets every bar
+    # since the fused output carries its covariance (154957c) and guidance judges a turn by the
+    # 1-sigma along the route. No miss is said wrong; each is the estimate's state where a turn
+    # or the arrival falls due.
     "R2": "fused: 23 of 24 turns guided within the bars, 3 of 4 walks meet every bar; the miss "
-    "is R2-t1 cane's last turn: 'position uncertain' said at it instead (std 0.65 m, flagged, "
-    "over turn_std_m 0.5 m as it fell due; along-route error 0.19 m)",
+    "is R2-t1 cane's last turn, dropped (std 0.65 m, flagged, over turn_std_m 0.5 m as it fell "
+    "due; along-route error 0.19 m)",
     "R3": "fused: 12 of 12 turns guided within the bars, 3 of 4 walks meet every bar; R3-t1 "
-    "cane's arrival is not said (the estimate 1.2-1.8 m off at the end of the walk, std "
-    "0.86-1.19 m, flagged: the arrival's tolerance is 1 m)",
+    "cane's arrival is not said (guidance in an uncertain spell at the destination; 58 % of "
+    "the walk's poses flagged)",
 }
 
 
