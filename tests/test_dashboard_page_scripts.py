@@ -14,6 +14,8 @@ import pytest
 from tests.dashboard_support import launched_browser, new_page
 from web.page_scripts import GUI_FIRST_SCRIPT, SOFTWARE_WEBGL_SCRIPT, software_webgl_script
 
+CAP = 2.0  # frames/s (the cap is off by default: web/page_scripts.py)
+
 
 @pytest.fixture(scope="module")
 def browser() -> Iterator[Any]:
@@ -78,9 +80,7 @@ def test_gui_first_leaves_the_queue_alone_when_viser_is_not_ready(browser: Any) 
 
 
 def test_software_webgl_frames_come_at_most_at_the_cap(browser: Any) -> None:
-    from web.page_scripts import SOFTWARE_MAX_FRAMES_PER_S
-
-    page = _page(browser, software_webgl_script(start_uncapped_s=0.0))
+    page = _page(browser, software_webgl_script(start_uncapped_s=0.0, max_frames_per_s=CAP))
     frames, cancelled_ran = page.evaluate("""() => new Promise(done => {
         let n = 0, ran = false;
         const t0 = performance.now();
@@ -93,13 +93,11 @@ def test_software_webgl_frames_come_at_most_at_the_cap(browser: Any) -> None:
         })();
     })""")
     assert not cancelled_ran
-    assert 2 * SOFTWARE_MAX_FRAMES_PER_S - 1 <= frames <= 2 * SOFTWARE_MAX_FRAMES_PER_S + 2
+    assert 2 * CAP - 1 <= frames <= 2 * CAP + 2
 
 
 def test_software_webgl_frames_are_not_capped_while_the_page_is_used(browser: Any) -> None:
-    from web.page_scripts import SOFTWARE_MAX_FRAMES_PER_S
-
-    page = _page(browser, software_webgl_script(start_uncapped_s=0.0))
+    page = _page(browser, software_webgl_script(start_uncapped_s=0.0, max_frames_per_s=CAP))
     page.evaluate("""() => { window.__n = 0; (function loop() { window.__n += 1;
         requestAnimationFrame(loop); })(); }""")  # fmt: skip
     time.sleep(0.5)
@@ -107,4 +105,4 @@ def test_software_webgl_frames_are_not_capped_while_the_page_is_used(browser: An
     for i in range(20):  # 2 s of the mouse moving over the page
         page.mouse.move(100 + 10 * i, 100)
         time.sleep(0.1)
-    assert page.evaluate("window.__n") - n0 > 2 * SOFTWARE_MAX_FRAMES_PER_S + 4
+    assert page.evaluate("window.__n") - n0 > 2 * CAP + 4
