@@ -366,9 +366,10 @@ class Dashboard:
             with urllib.request.urlopen(f"http://127.0.0.1:{self.port}/", timeout=10) as r:
                 html = r.read().decode("utf-8")
             html = html.replace("<title>Viser</title>", "<title>Lodestone dashboard</title>", 1)
-            # (first in the head: the canvas's WebGL context is asked for through the wrapper)
-            html = html.replace("<head>", "<head>" + SOFTWARE_WEBGL_SCRIPT + GUI_FIRST_SCRIPT, 1)
-            self._page = html.replace("</head>", RECONNECT_SCRIPT + "</head>", 1).encode()
+            # (first in the head, before viser's own script: the canvas's WebGL context and the
+            # socket's worker are asked for through the wrappers)
+            scripts = SOFTWARE_WEBGL_SCRIPT + GUI_FIRST_SCRIPT + RECONNECT_SCRIPT
+            self._page = html.replace("<head>", "<head>" + scripts, 1).encode()
         return self._page
 
 
@@ -387,27 +388,59 @@ def _disable_share_url(server: viser.ViserServer) -> None:
     server.request_share_url = refuse  # type: ignore[method-assign]
 
 
-# The page's reconnect path: viser's page retries a lost socket only while focused. Watch the
-# sockets it opens; when none has been open for 5 s, poll /dashboard/alive and reload the page
-# once the server answers (or go to the login page when the session has ended).
+# The page's reconnect path: viser's page retries a lost socket only while it has focus, and a
+# wall screen has none. viser 1.x opens its socket inside a Web Worker, which reports
+# "connected" / "closed" to the page by postMessage: watch the workers the page starts (and,
+# for a viser that opens its socket on the page, the page's own sockets). When the socket has
+# been down for a while, poll /dashboard/alive and reload once the server answers (or go to the
+# login page when the session has ended). The wait doubles with each reload that did not bring
+# the socket back for a minute (sessionStorage), so a socket a proxy refuses is not a reload
+# loop: 5 s, 10 s, ... at most 5 min.
 RECONNECT_SCRIPT = """<script>
 (function () {
-  var Native = window.WebSocket, open = 0, lostAt = null;
+  var KEY = 'lodestoneReconnects', lostAt = null, upSince = null, tries = 0;
+  try { tries = parseInt(sessionStorage.getItem(KEY) || '0', 10) || 0; } catch (e) {}
+  function up() {
+    lostAt = null; upSince = Date.now(); window.__lodestoneSocketUp = true;
+  }
+  function down() {
+    if (lostAt === null) lostAt = Date.now();
+    upSince = null; window.__lodestoneSocketUp = false;
+  }
+  var NativeWorker = window.Worker;
+  if (NativeWorker) {
+    var WatchedWorker = function (url, opts) {
+      var w = opts === undefined ? new NativeWorker(url) : new NativeWorker(url, opts);
+      w.addEventListener('message', function (e) {
+        var d = e.data, t = d && d.type;
+        if (t === 'connected') up(); else if (t === 'closed') down();
+      });
+      return w;
+    };
+    WatchedWorker.prototype = NativeWorker.prototype;
+    window.Worker = WatchedWorker;
+  }
+  var Native = window.WebSocket, open = 0;
   function Watched(url, protocols) {
     var ws = protocols === undefined ? new Native(url) : new Native(url, protocols);
-    ws.addEventListener('open', function () { open += 1; lostAt = null; });
-    ws.addEventListener('close', function () {
-      open = Math.max(0, open - 1); if (open === 0) lostAt = Date.now(); });
+    ws.addEventListener('open', function () { open += 1; up(); });
+    ws.addEventListener('close', function () { open = Math.max(0, open - 1); if (!open) down(); });
     return ws;
   }
   Watched.prototype = Native.prototype;
   ['CONNECTING', 'OPEN', 'CLOSING', 'CLOSED'].forEach(function (k) { Watched[k] = Native[k]; });
   window.WebSocket = Watched;
   setInterval(function () {
-    if (lostAt === null || Date.now() - lostAt < 5000) return;
+    if (upSince !== null && tries && Date.now() - upSince > 60000) {
+      tries = 0; try { sessionStorage.removeItem(KEY); } catch (e) {}
+    }
+    if (lostAt === null || Date.now() - lostAt < Math.min(5000 * Math.pow(2, tries), 300000))
+      return;
     fetch('/dashboard/alive', {credentials: 'same-origin', cache: 'no-store'}).then(function (r) {
-      if (r.status === 204) location.reload();
-      else if (r.status === 401) location.href = '/dashboard/login';
+      if (r.status === 204) {
+        try { sessionStorage.setItem(KEY, String(tries + 1)); } catch (e) {}
+        location.reload();
+      } else if (r.status === 401) location.href = '/dashboard/login';
     }).catch(function () {});
   }, 2000);
 })();
