@@ -49,10 +49,10 @@ if str(_ROOT) not in sys.path:
 from estimator import Estimator, EstimatorSettings  # noqa: E402
 from estimator.evaluate import errors_against_footfalls  # noqa: E402
 from estimator.quaternion import qmatrix_batch  # noqa: E402
-from estimator.types import Samples  # noqa: E402
+from estimator.types import STANDARD_GRAVITY_MPS2, Samples  # noqa: E402
 from maps.formats.datasets import FOOT_IMU_RECORDINGS  # noqa: E402
 
-G_MPS2 = 9.80665
+G_MPS2 = STANDARD_GRAVITY_MPS2
 RAIL_RADPS = math.radians(500.0)  # the 3DM-GX5-25 as the SensorConnect logs ran it
 CLIP_RADPS = 0.99 * RAIL_RADPS  # the factory calibration smears the plateau by ±1 %
 ALPHAS_RADPS = np.arange(0.0, 20.25, 0.5)

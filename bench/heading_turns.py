@@ -47,6 +47,7 @@ if str(_ROOT) not in sys.path:
 from estimator import Estimator, EstimatorSettings  # noqa: E402
 from estimator.evaluate import errors_against_footfalls  # noqa: E402
 from estimator.quaternion import qmatrix_batch  # noqa: E402
+from estimator.types import STANDARD_GRAVITY_MPS2  # noqa: E402
 from maps.formats.datasets import FOOT_IMU_RECORDINGS  # noqa: E402
 from maps.formats.recording import Recording  # noqa: E402
 
@@ -236,7 +237,7 @@ def legs(rec: Recording) -> dict[str, Any]:
         return {
             "up_in_sensor_mean": np.round(up[sl].mean(axis=0), 3).tolist(),
             "rms_rate_radps": round(float(np.sqrt(np.mean(np.sum(gyro[sl] ** 2, axis=1)))), 2),
-            "mean_accel_g": round(float(acc[sl].mean() / 9.80665), 3),
+            "mean_accel_g": round(float(acc[sl].mean() / STANDARD_GRAVITY_MPS2), 3),
             "clipped_rows": int(np.sum(np.any(np.abs(gyro[sl]) >= CLIP_RADPS, axis=1))),
         }
 

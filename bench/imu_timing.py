@@ -41,10 +41,10 @@ if str(_ROOT) not in sys.path:
     sys.path.insert(0, str(_ROOT))
 
 from estimator import Estimator, EstimatorSettings  # noqa: E402
-from estimator.types import Samples  # noqa: E402
+from estimator.types import STANDARD_GRAVITY_MPS2, Samples  # noqa: E402
 from maps.formats.datasets import FOOT_IMU_RECORDINGS  # noqa: E402
 
-G_MPS2 = 9.80665
+G_MPS2 = STANDARD_GRAVITY_MPS2
 TILT_TAUS_S = np.arange(-0.04, 0.04001, 0.0025)
 DRIFT_TAUS_S = (-0.02, -0.01, -0.005, 0.0, 0.005, 0.01, 0.02)
 

@@ -47,6 +47,7 @@ from app.ingest.compute import (
 from app.ingest.compute import SessionInfo as SessionInfo  # re-exported
 from app.ingest.compute import pose_arrays as pose_arrays  # re-exported (tests use it here)
 from app.ingest.guide import SessionGuide, load_guidance
+from app.ingest.pipes import relay_outcome
 from app.ingest.protocol import Batch, batch_arrays, samples_from_arrays
 from app.ingest.rowwriter import RowWriter
 from app.ingest.settings import IngestSettings
@@ -555,29 +556,14 @@ class Hub:
         transient failure does a task take over the retries."""
         out: asyncio.Future[Any] = asyncio.get_running_loop().create_future()
 
-        def retry(task: asyncio.Future[Any]) -> None:
-            if out.done():
-                return
-            if task.cancelled():
-                out.cancel()
-            elif task.exception() is not None:
-                out.set_exception(task.exception())  # type: ignore[arg-type]
-            else:
-                out.set_result(task.result())
-
         def first(f: asyncio.Future[Any]) -> None:
-            if out.done():
-                return
-            e = None if f.cancelled() else f.exception()
-            if f.cancelled():
-                out.cancel()
-            elif e is None:
-                out.set_result(f.result())
-            elif isinstance(e, Exception) and _transient(e):
+            e = None if out.done() or f.cancelled() else f.exception()
+            if isinstance(e, Exception) and _transient(e):
                 log.warning("write failed (%s); retrying in %.1f s", e, 0.1)
-                self.spawn(self._retry_after(0.1, fn)).add_done_callback(retry)
+                retry = self.spawn(self._retry_after(0.1, fn))
+                retry.add_done_callback(lambda t: relay_outcome(t, out))
             else:
-                out.set_exception(e)
+                relay_outcome(f, out)
 
         self.writer.submit(fn).add_done_callback(first)
         return out

@@ -37,6 +37,23 @@ Request = tuple[int, str, tuple[Any, ...]]
 Answer = tuple[int, bool, Any]
 
 
+def relay_outcome(src: asyncio.Future[Any], dst: asyncio.Future[Any],
+                  error: Callable[[BaseException], BaseException] | None = None) -> None:
+    """Settle ``dst`` as ``src`` ended: its result, its exception (through ``error`` when
+    given) or its cancellation; nothing when ``dst`` is settled already (a done callback on
+    ``src`` that keeps the caller's future apart from the one the work runs on)."""
+    if dst.done():
+        return
+    if src.cancelled():
+        dst.cancel()
+        return
+    e = src.exception()
+    if e is None:
+        dst.set_result(src.result())
+    else:
+        dst.set_exception(e if error is None else error(e))
+
+
 class ChildGoneError(RuntimeError):
     """The helper process exited (or could not start): what it held is gone with it."""
 

@@ -29,7 +29,14 @@ import os
 import time
 from typing import Any
 
-from app.ingest.pipes import Answer, ChildGoneError, ChildProcess, Request, serve
+from app.ingest.pipes import (
+    Answer,
+    ChildGoneError,
+    ChildProcess,
+    Request,
+    relay_outcome,
+    serve,
+)
 from app.ops import metrics
 
 URL_VAR = "LODESTONE_ROWWRITER_URL"  # the database URL, handed to the child in its environment
@@ -119,19 +126,10 @@ class RowWriter:
             out.set_exception(WriteFailedError(str(e), transient=True))
             return out
 
-        def done(f: asyncio.Future[Any]) -> None:
-            if out.done():
-                return
-            e = None if f.cancelled() else f.exception()
-            if f.cancelled():
-                out.cancel()
-            elif e is None:
-                out.set_result(f.result())
-            else:
-                out.set_exception(WriteFailedError(str(e), transient=True)
-                                  if isinstance(e, ChildGoneError) else e)  # fmt: skip
+        def failed(e: BaseException) -> BaseException:
+            return WriteFailedError(str(e), transient=True) if isinstance(e, ChildGoneError) else e
 
-        fut.add_done_callback(done)
+        fut.add_done_callback(lambda f: relay_outcome(f, out, failed))
         return out
 
     async def stop(self) -> None:
