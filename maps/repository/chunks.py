@@ -10,7 +10,7 @@ import datetime as dt
 import hashlib
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 from sqlalchemy import func, select, tuple_, update
@@ -27,6 +27,23 @@ from maps.models import (
 )
 from maps.repository._common import MAX_LIST, _check_finite, _page
 from maps.repository.sessions import get_session
+
+C = TypeVar("C", RawChunk, TrackChunk)
+
+
+def _insert_once(db: Session, chunk: C, model: type[C], session_id: int, seq: int) -> C | None:
+    """Insert ``chunk``; if another writer stored this (session, seq) between the caller's check
+    and this insert, return that stored row instead (the unique constraint decides)."""
+    try:
+        with db.begin_nested():
+            db.add(chunk)
+            db.flush()
+    except IntegrityError:
+        other = db.scalar(select(model).where(model.session_id == session_id, model.seq == seq))
+        if other is None:
+            raise
+        return other
+    return None
 
 
 @dataclass(frozen=True)
@@ -81,17 +98,8 @@ def store_raw_chunk(
         data_sha256=digest,
         received_at=now,
     )
-    try:
-        with db.begin_nested():
-            db.add(chunk)
-            db.flush()
-    except IntegrityError:
-        # Another writer stored this seq between our check and our insert.
-        other = db.scalar(
-            select(RawChunk).where(RawChunk.session_id == session_id, RawChunk.seq == seq)
-        )
-        if other is None:
-            raise
+    other = _insert_once(db, chunk, RawChunk, session_id, seq)
+    if other is not None:
         return StoredChunk(other, False, other.data_sha256 == digest)
     session.last_activity_at = now
     db.flush()
@@ -318,18 +326,8 @@ def store_track_chunk(
         pose_count=n.pop() if n else 0,
         data=blob,
     )
-    try:
-        with db.begin_nested():
-            db.add(chunk)
-            db.flush()
-    except IntegrityError:
-        other = db.scalar(
-            select(TrackChunk).where(TrackChunk.session_id == session_id, TrackChunk.seq == seq)
-        )
-        if other is None:
-            raise
-        return other, False
-    return chunk, True
+    other = _insert_once(db, chunk, TrackChunk, session_id, seq)
+    return (other, False) if other is not None else (chunk, True)
 
 
 def list_track_chunks(db: Session, session_id: int, after_seq: int = -1) -> list[TrackChunk]:
