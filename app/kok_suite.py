@@ -263,7 +263,8 @@ def evaluate_walk(
     trace: list[dict[str, Any]] | None = None,
 ) -> KokResult:
     """Both methods on one walk (see the module docstring). ``trace``, when given, receives
-    one row per query: walked distance, our match (or None) and its error, the anchor's."""
+    one row per query: walked distance, sample index, our match (or None) and its error, the
+    anchor's."""
     st = settings or KokSuiteSettings()
     ms = replace(st.matcher)
     T = min(walk.mag_ut.shape[0], walk.position_m.shape[0], walk.orientation.shape[0])
@@ -319,7 +320,8 @@ def evaluate_walk(
         r = subsequence_dtw(qa, anchor_ref)
         anchor_err.append(float(np.linalg.norm(mmap.xy_at(r.end) - xy[i])))
         if trace is not None:
-            trace.append({"distance_m": float(arc[i]), "match": m, "anchor_error_m": anchor_err[-1],
+            trace.append({"distance_m": float(arc[i]), "index": i, "match": m,
+                          "anchor_error_m": anchor_err[-1],
                           "error_m": None if m is None else float(np.linalg.norm(m.xy_m - xy[i])),
                           "truth_xy_m": xy[i].copy()})  # fmt: skip
     return KokResult(
@@ -429,7 +431,17 @@ def write_kok_docs(path: Path, results: list[KokResult]) -> None:
         "The anchor matches issue 4's square figure but not its eight and library ones under any "
         "construction tried (query 4–12 m, one or both directions, offset removed or not, "
         "revisit radius 0.5 or 1 m): most later passes of the library walk its aisles the other "
-        "way, which a forward-only DTW cannot match (0.89 m with both directions).",
+        "way, which a forward-only DTW cannot match (0.89 m with both directions). "
+        "`bench/kok_queries.py --plain` runs it in 32 constructions (|B_h| or |B| with B_z, the "
+        "map joined or not, one or both directions, offset removed or not, 4 or 8 m): the best "
+        "are 0.23 m (square), 0.39 m (eight), 0.56 m (library).", "",
+        "On the eight the accepted matches' error is mostly a shift of the floor, the same "
+        "whatever the walker's heading: fitted as a shift plus parts along and across the way "
+        "walked it is (−0.20, +0.20) m (0.28 m) + −0.09 m along; with the mean error vector "
+        "taken out the median is 0.165 m. The first pass's ARKit positions sit that far from "
+        "the later passes' (with the second pass as the map the mean shift is 0.12 m), so a "
+        "matcher that found every place exactly would still show about 0.28 m there "
+        "(`bench/kok_queries.py`, 'accepted error vectors').",
     ])  # fmt: skip
 
 

@@ -1,6 +1,7 @@
 """Where the kok suite's errors and refusals are: per query, against the place on the walk.
 
-    .venv/bin/python bench/kok_queries.py [--walks eight,square,library] [--table] [--json]
+    .venv/bin/python bench/kok_queries.py [--walks eight,square,library] [--table] [--plain]
+        [--json]
 
 Not a speed benchmark and no setting is fitted: ``lodestone evaluate --suite kok`` as it
 stands (``app.kok_suite.evaluate_walk``, default settings), each query's outcome set beside
@@ -17,6 +18,15 @@ its place. Per walk:
   "compass" of ~12 µT on the eight, a different noise altogether) and the heading-free pair
   |B_h|, B_z. Where all three put the walker at the same wrong place (their signed along
   errors correlate), the field and the ARKit positions disagree there, whatever the matcher;
+* **accepted error vectors**: match − truth on the floor, their mean, the mean per quarter of
+  the walker's heading, and a least-squares split into a shift of the floor and parts along
+  and across the way walked. A matcher's faults turn with the walker; a shift that stays put
+  whatever his heading is the map's ARKit positions against the later passes' (on the eight
+  (−0.20, +0.20) m, 0.28 m: the median with the mean taken out is 0.165 m);
+* **issue 4's plain baseline** (``--plain``): a global subsequence DTW with free warping on
+  two heading-free components, nothing refused, in a fixed grid of 32 constructions (pair,
+  map joined or not, one or both directions, offset removed or not, 4 or 8 m), so whether
+  any construction gives the issue's 0.24 / 0.28 / 0.45 m shows;
 * **the second pass as the map** (a diagnostic, not the suite's protocol): the same walk cut
   at its first revisit, so the first pass is gone and the second becomes the map. On the
   eight and the square the error then falls by a third or more: what the matcher meets is
@@ -53,8 +63,13 @@ from app.kok_suite import (  # noqa: E402
     later_pass,
     levelled_field,
     sensor_to_world,
+    walking_direction,
 )
-from estimator.dtw import banded_subsequence_dtw, resample_by_distance  # noqa: E402
+from estimator.dtw import (  # noqa: E402
+    banded_subsequence_dtw,
+    resample_by_distance,
+    subsequence_dtw,
+)
 from estimator.hard_iron import fit_hard_iron  # noqa: E402
 from estimator.magmap import MagneticMap, build_map  # noqa: E402
 from maps.formats.public import MagneticWalk, read_kok  # noqa: E402
@@ -132,6 +147,120 @@ def field_floor(walk: MagneticWalk, st: KokSuiteSettings, queries: list[int]) ->
     return out
 
 
+PLAIN_PAIRS = ("|B_h|,B_z", "|B|,B_z")
+"""The two heading-free pairs of the plain baseline (issue 4's "two heading-free components")."""
+
+
+def _pair(kind: str, field: np.ndarray) -> np.ndarray:
+    h = np.hypot(field[:, 0], field[:, 1])
+    first = h if kind == "|B_h|,B_z" else np.linalg.norm(field, axis=1)
+    return np.column_stack([first, field[:, 2]])
+
+
+def plain_baseline(walk: MagneticWalk, st: KokSuiteSettings) -> list[dict[str, Any]]:
+    """Issue 4's plain baseline, every construction of a small fixed grid: a global
+    subsequence DTW (free warping, Eq. 18-21, no search window, nothing refused) of the last
+    ``window_m`` walked (resampled by distance) on two heading-free components, each scaled by
+    its spread on the map; pair × map (the first passes as the suite builds them, or carried
+    on across their joins) × direction (forward only, or the reversed query too, the cheaper
+    kept) × field (the iPad's offset removed or not) × window (the suite's 4 m, or 8 m).
+    Queries as the suite's (later-pass samples ``window_m`` into a later-pass stretch), so a
+    longer window has fewer of them. Returns one row per construction: median and p90 error."""
+    pos = walk.position_m
+    xy = pos[:, :2]
+    arc = _arc(xy)
+    later = later_pass(pos, st.revisit_radius_m, st.revisit_gap_m, st.revisit_max_crossing_deg)
+    start = np.full(len(arc), -1)
+    for i in np.flatnonzero(later):
+        start[i] = i if i == 0 or not later[i - 1] else start[i - 1]
+    offset = fit_hard_iron(walk.mag_ut, sensor_to_world(walk)).offset_ut
+    rows = []
+    for calibrated in (True, False):
+        field = levelled_field(walk, offset if calibrated else None)
+        base = _first_pass_map(walk, field, st)
+        for window in (st.matcher.window_m, 8.0):
+            n = int(round(window / st.spacing_m)) + 1
+            is_query = later & (arc - arc[np.maximum(start, 0)] >= window - 1e-9)
+            queries = np.flatnonzero(is_query)
+            for joined in (False, True):
+                mmap = extend_segments(base, st.revisit_radius_m, window) if joined else base
+                for kind in PLAIN_PAIRS:
+                    ref = _pair(kind, mmap.b_ut)
+                    scale = 1.0 / np.maximum(ref.std(axis=0), 1e-12)
+                    ref = np.ascontiguousarray(ref * scale)
+                    feats = _pair(kind, field) * scale
+                    fwd_err, both_err = [], []
+                    for i in queries:
+                        lo = max(int(np.searchsorted(arc, arc[i] - window - 1e-9)) - 1, start[i])
+                        _, q = resample_by_distance(arc[lo : i + 1], feats[lo : i + 1],
+                                                    st.spacing_m)  # fmt: skip
+                        q = np.ascontiguousarray(q[-n:])
+                        f = subsequence_dtw(q, ref)
+                        # Reversed: the walker is at the map sample his query's last sample (now
+                        # the reversed query's first) aligns with, the alignment's start.
+                        b = subsequence_dtw(np.ascontiguousarray(q[::-1]), ref)
+                        e_f = float(np.linalg.norm(mmap.xy_at(f.end) - xy[i]))
+                        e_b = float(np.linalg.norm(mmap.xy_at(b.start) - xy[i]))
+                        fwd_err.append(e_f)
+                        both_err.append(e_f if f.cost <= b.cost else e_b)
+                    for both, err in ((False, fwd_err), (True, both_err)):
+                        rows.append({
+                            "pair": kind, "map": "joined" if joined else "first passes",
+                            "directions": "both" if both else "forward",
+                            "field": "offset removed" if calibrated else "raw",
+                            "window_m": window, "queries": len(err),
+                            "median_error_m": float(np.median(err)) if err else None,
+                            "p90_error_m": float(np.percentile(err, 90)) if err else None,
+                        })  # fmt: skip
+    return rows
+
+
+def frame_offset(walk: MagneticWalk, trace: list[dict[str, Any]]) -> dict[str, Any]:
+    """The accepted matches' error vectors (match − truth, floor frame): their mean, the mean
+    per quarter of the walker's heading, and the median error with the mean taken out. A
+    matcher's own faults (a lag, the iPad's lever arm, a window too rigid) point along the
+    walker's way and turn with his heading; a mean that stays put whatever the heading is the
+    map's ARKit positions shifted against the later passes' (the VIO's drift before it first
+    closed the loop), which a matcher finding every place exactly would still show. Also the
+    least-squares split of the error vectors into a shift of the floor and parts along and
+    across the way walked."""
+    u = walking_direction(walk.position_m)
+    err, way = [], []
+    for tr in trace:
+        m = tr["match"]
+        if m is not None and m.accepted:
+            err.append(np.asarray(m.xy_m) - tr["truth_xy_m"])
+            way.append(u[tr["index"]])
+    if not err:
+        return {}
+    e, w = np.array(err), np.array(way)
+    h = np.degrees(np.arctan2(w[:, 1], w[:, 0]))
+    mean = e.mean(axis=0)
+    # e = D + a·u + b·n (u the way walked, n its left): a shift of the floor, D, apart from
+    # errors along and across the way the walker went, which turn with him.
+    n = np.column_stack([-w[:, 1], w[:, 0]])
+    A = np.zeros((2 * len(e), 4))
+    A[0::2, 0], A[1::2, 1] = 1.0, 1.0
+    A[0::2, 2], A[1::2, 2] = w[:, 0], w[:, 1]
+    A[0::2, 3], A[1::2, 3] = n[:, 0], n[:, 1]
+    fit = np.linalg.lstsq(A, e.ravel(), rcond=None)[0]
+    quarters = []
+    for lo in (-180, -90, 0, 90):
+        sel = (h >= lo) & (h < lo + 90)
+        if sel.any():
+            quarters.append({"heading_deg": [lo, lo + 90], "matches": int(sel.sum()),
+                             "mean_error_m": e[sel].mean(axis=0).round(3).tolist()})  # fmt: skip
+    return {
+        "mean_error_m": mean.round(3).tolist(),
+        "floor_shift_m": fit[:2].round(3).tolist(),
+        "along_m": round(float(fit[2]), 3),
+        "across_left_m": round(float(fit[3]), 3),
+        "median_error_m": float(np.median(np.linalg.norm(e, axis=1))),
+        "median_error_without_mean_m": float(np.median(np.linalg.norm(e - mean, axis=1))),
+        "by_heading": quarters,
+    }
+
+
 def revisit_by_map_time(walk: MagneticWalk, st: KokSuiteSettings) -> list[dict[str, Any]]:
     """Later-pass samples against their nearest first-pass sample (within 0.2 m), split by
     the map sample's time since the walk's start (see the module docstring)."""
@@ -173,7 +302,9 @@ def second_pass_as_map(walk: MagneticWalk, st: KokSuiteSettings) -> dict[str, An
     return out
 
 
-def analyse(name: str, walk: MagneticWalk, st: KokSuiteSettings) -> dict[str, Any]:
+def analyse(
+    name: str, walk: MagneticWalk, st: KokSuiteSettings, plain: bool = False
+) -> dict[str, Any]:
     walk = _cut(walk)
     trace: list[dict[str, Any]] = []
     result = evaluate_walk(walk, st, trace)
@@ -184,7 +315,7 @@ def analyse(name: str, walk: MagneticWalk, st: KokSuiteSettings) -> dict[str, An
     mxy = mmap.position_m[:, :2]
     rows, queries = [], []
     for tr in trace:
-        i = int(np.searchsorted(arc, tr["distance_m"]))
+        i = int(tr["index"])
         queries.append(min(i, len(arc) - 1))
         m = tr["match"]
         along = across = math.nan
@@ -221,15 +352,19 @@ def analyse(name: str, walk: MagneticWalk, st: KokSuiteSettings) -> dict[str, An
         if not r["accepted"]:
             key = r["reason"].split(":")[0] or "no match"
             reasons[key] = reasons.get(key, 0) + 1
-    return {
+    out = {
         "name": name, "result": result.as_json(), "queries": rows, "by_place": by_place,
         "refusals": reasons,
         "median_along_m": float(np.median([r["along_m"] for r in acc])) if acc else None,
         "median_abs_across_m": float(np.median([abs(r["across_m"]) for r in acc])) if acc else None,
         "field_floor": field_floor(walk, st, queries),
+        "frame_offset": frame_offset(walk, trace),
         "revisits_by_map_time": revisit_by_map_time(walk, st),
         "second_pass_as_map": second_pass_as_map(walk, st),
     }  # fmt: skip
+    if plain:
+        out["plain_baseline"] = plain_baseline(walk, st)
+    return out
 
 
 def _fmt(v: float | None, w: int = 6) -> str:
@@ -271,6 +406,17 @@ def format_text(reports: list[dict[str, Any]], table: bool) -> str:
             f"   field floor (rigid, whole map, every query): {floor}; signed along "
             f"errors correlate {corr[0][1]:.2f} (cal/raw), {corr[0][2]:.2f} (cal/|B_h|,B_z)"
         )
+        fo = rep["frame_offset"]
+        if fo:
+            quarters = ", ".join(f"{q['heading_deg'][0]}..{q['heading_deg'][1]}° "
+                                 f"{q['mean_error_m']}" for q in fo["by_heading"])  # fmt: skip
+            lines.append(
+                f"   accepted error vectors: mean {fo['mean_error_m']} m (by heading: {quarters}); "
+                f"median {fo['median_error_m']:.3f} m, {fo['median_error_without_mean_m']:.3f} m "
+                f"with the mean taken out; fitted as a floor shift {fo['floor_shift_m']} m + "
+                f"{fo['along_m']:+.3f} m along the way walked + {fo['across_left_m']:+.3f} m to "
+                "its left"
+            )
         for v in rep["revisits_by_map_time"]:
             lines.append(
                 f"   revisits, {v['part']:12s}: {v['pairs']:4d} pairs, levelled rms "
@@ -283,6 +429,15 @@ def format_text(reports: list[dict[str, Any]], table: bool) -> str:
             f"{_fmt(c['median_error_m'])} m, {100 * c['accepted_share']:.1f} % of {c['queries']} "
             f"accepted; anchor {_fmt(c['anchor']['median_error_m'])} m"
         )
+        if "plain_baseline" in rep:
+            lines.append("   plain baseline (global subsequence DTW, free warping, every query "
+                         "answered): median / p90 m")  # fmt: skip
+            for v in rep["plain_baseline"]:
+                lines.append(
+                    f"     {v['pair']:10s} {v['map']:12s} {v['directions']:7s} {v['field']:14s} "
+                    f"{v['window_m']:4.1f} m {v['queries']:4d} q  {_fmt(v['median_error_m'])} "
+                    f"{_fmt(v['p90_error_m'])}"
+                )
         lines.append("")
     return "\n".join(lines)
 
@@ -292,6 +447,7 @@ def main() -> int:
     p.add_argument("--walks", default="square,eight,library")
     p.add_argument("--table", action="store_true", help="print every query")
     p.add_argument("--json", action="store_true")
+    p.add_argument("--plain", action="store_true", help="issue 4's plain baseline, a grid")
     args = p.parse_args()
     st = KokSuiteSettings()
     paths = kok_paths()
@@ -301,7 +457,7 @@ def main() -> int:
         if not path.exists():
             print(f"SKIPPED {name}: not found at {path}", file=sys.stderr)
             continue
-        reports.append(analyse(name, read_kok(path), st))
+        reports.append(analyse(name, read_kok(path), st, args.plain))
     if args.json:
         print(json.dumps(reports, indent=1))
     else:

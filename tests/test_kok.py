@@ -127,14 +127,16 @@ def test_kok_meets_the_issue_bar(name: str) -> None:
 
 @pytest.mark.xfail(
     strict=True,
-    reason="issue 4 bar not met: eight median 0.33 m at 79 % accepted (bar 0.28 m, 80 %). The "
-    "error is along the loop (-0.27 m median, 0.11 m across): +0.3 m in the map's first half, "
-    "-0.3 m in its second, lap after lap, and a rigid whole-map match at every query with the "
-    "offset-free, the raw or the heading-free field finds the same places (0.31/0.30/0.31 m, "
-    "along errors correlating 0.94-0.96): the first pass (map) and the later passes disagree, "
-    "not the matcher; with the second pass as the map the eight gives 0.22 m at 100 % "
-    "(bench/kok_queries.py). The 21 % refused are all 'poor' (mean cost > 0.5) over the map's "
-    "first 6 m, where the first pass was held 7 deg more tilted and |B| reads 0.9 uT more",
+    reason="issue 4 bar not met: eight median 0.33 m at 79 % accepted (bar 0.28 m, 80 %). Not "
+    "the matcher: the accepted matches' error vectors are a shift of the floor, the same "
+    "whatever the walker's heading (mean x -0.20..-0.26 m in each quarter), fitted as "
+    "(-0.20, +0.20) m = 0.28 m + -0.09 m along the way walked; with the mean taken out the "
+    "median is 0.165 m. The first pass's ARKit positions sit that far from the later passes' "
+    "(second pass as the map: mean shift 0.12 m, median 0.22 m at 100 %), so finding every "
+    "place exactly would still show ~0.28 m. Issue 4's plain baseline does not reach 0.28 m "
+    "here either: bench/kok_queries.py --plain, 32 constructions, best 0.39 m. The 21 % "
+    "refused are all 'poor' (mean cost > 0.5) over the map's first 6 m, where the first pass "
+    "was held 7 deg more tilted and |B| reads 0.9 uT more",
 )
 def test_kok_eight_meets_the_issue_bar() -> None:
     r = _result("eight")
