@@ -17,7 +17,12 @@ the first step, the gyro's mean): the part along the floor's vertical is the yaw
 leaves. ``vertical bias from the standing mean`` reruns the walk with the vertical part of the
 bias moved to the mean of the still windows (no axis spreading by more than 5 mrad/s) after the
 warm-up (on the rows after the warm-up only, so the calibration still sees the raw warm-up).
-docs/estimator.md, known shortfalls.
+
+The whole bias (three axes) is then checked against gravity: over the standing rows after the
+warm-up the accelerometer's mean direction in the sensor frame hardly turns, and the gyro less
+a bias that is right says the same; a bias wrong by b about a horizontal axis says it turns by
+b·T. The walk is rerun with the whole bias of the standing before the first step, of the
+standing after the last one, and linear between them. docs/estimator.md, known shortfalls.
 """
 
 from __future__ import annotations
@@ -113,6 +118,8 @@ def breakdown(rec: Recording) -> dict[str, Any]:
         again = Estimator(EstimatorSettings()).run(replace(s, gyro_radps=gyro))
         rerun = {"vertical_change_radps": dv, "loop_closure_m": loop_closure_m(again.position_m)}
     end = p[-1] - p[0]
+    last_step = float(ts[np.flatnonzero(st == 0)[-1]])
+    bias_check = _bias_check(rec, cal.gyro_bias_radps, stand, ts, last_step)
     return {
         "loop_closure_m": loop_closure_m(p),
         "end_minus_start_m": end.round(4).tolist(),
@@ -132,7 +139,79 @@ def breakdown(rec: Recording) -> dict[str, Any]:
         "warmup_vertical_bias_radps": float(cal.gyro_bias_radps @ up),
         "standing_windows": windows,
         "vertical_bias_from_standing_mean": rerun,
+        "bias_check": bias_check,
     }  # fmt: skip
+
+
+def _mrad(v: list[float] | None) -> str:
+    return "—" if v is None else "[" + ", ".join(f"{1e3 * c:+.2f}" for c in v) + "]"
+
+
+def _gravity_turn_deg(s: Any, span: slice, bias: np.ndarray) -> tuple[float, float]:
+    """Over a standing span: how far gravity's direction turns in the sensor frame (the mean
+    accelerometer over its first and last 0.5 s), and how far from where it ends the gyro less
+    ``bias`` puts it (du/dt = −ω × u, small angles: Δu = −θ × u), deg. A wrong bias's
+    horizontal part turns gravity in the gyro's account and not in the accelerometer's."""
+    acc, ts = s.accel_mps2[span], s.t_s[span]
+    k = max(2, int(0.5 / float(np.median(np.diff(ts)))))
+    u0 = acc[:k].mean(axis=0)
+    u1 = acc[-k:].mean(axis=0)
+    u0, u1 = u0 / np.linalg.norm(u0), u1 / np.linalg.norm(u1)
+    dt = np.diff(ts, prepend=ts[0])
+    theta = ((s.gyro_radps[span] - bias) * dt[:, None]).sum(axis=0)
+    seen = math.degrees(float(np.linalg.norm(np.cross(u0, u1))))
+    said = u0 - np.cross(theta, u0)
+    miss = math.degrees(float(np.linalg.norm(np.cross(u1, said / np.linalg.norm(said)))))
+    return seen, miss
+
+
+def _bias_check(
+    rec: Recording, warm_bias: np.ndarray, stand: np.ndarray, ts: np.ndarray, last_step: float
+) -> dict[str, Any] | None:
+    """The warm-up's whole gyro bias (all three axes) against the standing foot's: gravity's
+    turn over the standing rows after the warm-up with each, and the walk rerun with the bias
+    of the standing before the first step, after the last one, and linear between them (on
+    the rows after the warm-up only, as the vertical rerun)."""
+    s = rec.samples
+    if stand.sum() <= 100:
+        return None
+    idx = np.flatnonzero(stand)
+    span = slice(int(idx[0]), int(idx[-1]) + 1)
+    before = s.gyro_radps[stand].mean(axis=0)
+    after_rows = np.zeros(len(ts), dtype=bool)
+    for a in np.arange(last_step + 0.5, ts[-1] - 1.0, 1.0):
+        m = (ts >= a) & (ts < a + 1.0)
+        if float(s.gyro_radps[m].std(axis=0).max()) < STILL_STD_RADPS:
+            after_rows |= m
+    after = s.gyro_radps[after_rows].mean(axis=0) if after_rows.sum() > 100 else None
+    warm = EstimatorSettings().calibration.warmup_s
+    first_step = float(ts[idx[-1]])
+
+    def rerun(bias_at: np.ndarray) -> dict[str, Any]:
+        gyro = s.gyro_radps.copy()
+        late = ts > warm
+        gyro[late] -= bias_at[late] - warm_bias
+        poses = Estimator(EstimatorSettings()).run(replace(s, gyro_radps=gyro))
+        end = poses.position_m[-1] - poses.position_m[0]
+        return {"loop_closure_m": loop_closure_m(poses.position_m),
+                "end_minus_start_m": end.round(4).tolist()}  # fmt: skip
+
+    n = len(ts)
+    out: dict[str, Any] = {
+        "standing_s": [float(ts[span.start]), float(ts[span.stop - 1])],
+        "warmup_bias_radps": warm_bias.round(5).tolist(),
+        "standing_bias_radps": before.round(5).tolist(),
+        "end_standing_bias_radps": None if after is None else after.round(5).tolist(),
+        "gravity_turn_deg": _gravity_turn_deg(s, span, before)[0],
+        "gyro_miss_warmup_bias_deg": _gravity_turn_deg(s, span, warm_bias)[1],
+        "gyro_miss_standing_bias_deg": _gravity_turn_deg(s, span, before)[1],
+        "rerun_standing_bias": rerun(np.tile(before, (n, 1))),
+    }
+    if after is not None:
+        out["rerun_end_standing_bias"] = rerun(np.tile(after, (n, 1)))
+        f = np.clip((ts - first_step) / max(last_step - first_step, 1e-9), 0.0, 1.0)
+        out["rerun_linear_bias"] = rerun(before + f[:, None] * (after - before))
+    return out
 
 
 def main() -> int:
@@ -175,6 +254,23 @@ def main() -> int:
         if r is not None:
             print(f"  vertical bias from the standing mean ({r['vertical_change_radps']:+.5f}"
                   f" rad/s): loop closure {r['loop_closure_m']:.3f} m")  # fmt: skip
+        b = x["bias_check"]
+        if b is not None:
+            print(f"  whole bias, mrad/s: warm-up {_mrad(b['warmup_bias_radps'])}, standing"
+                  f" {b['standing_s'][0]:.1f}-{b['standing_s'][1]:.1f} s"
+                  f" {_mrad(b['standing_bias_radps'])}, after the last step"
+                  f" {_mrad(b['end_standing_bias_radps'])}")  # fmt: skip
+            print(f"  over that standing gravity turns {b['gravity_turn_deg']:.2f}° in the sensor"
+                  f" frame; the gyro's account of it ends {b['gyro_miss_warmup_bias_deg']:.2f}° off"
+                  f" with the warm-up's bias, {b['gyro_miss_standing_bias_deg']:.2f}° with the"
+                  f" standing one")  # fmt: skip
+            for key, label in (("rerun_standing_bias", "the standing bias"),
+                               ("rerun_end_standing_bias", "the bias after the last step"),
+                               ("rerun_linear_bias", "the bias linear between them")):  # fmt: skip
+                if key in b:
+                    print(f"  whole bias from {label}: loop closure"
+                          f" {b[key]['loop_closure_m']:.3f} m, end − start"
+                          f" {b[key]['end_minus_start_m']}")  # fmt: skip
     return 0
 
 
