@@ -18,6 +18,8 @@ its place. Per walk:
   "compass" of ~12 µT on the eight, a different noise altogether) and the heading-free pair
   |B_h|, B_z. Where all three put the walker at the same wrong place (their signed along
   errors correlate), the field and the ARKit positions disagree there, whatever the matcher;
+  each set's shift of the floor as below (eight: (−0.17, +0.18..0.20) m, every query, no
+  matcher; it means little where many matches are metres off, as on the library);
 * **accepted error vectors**: match − truth on the floor, their mean, the mean per quarter of
   the walker's heading, and a least-squares split into a shift of the floor and parts along
   and across the way walked. A matcher's faults turn with the walker; a shift that stays put
@@ -116,7 +118,8 @@ def _features(kind: str, field: np.ndarray) -> np.ndarray:
 
 def field_floor(walk: MagneticWalk, st: KokSuiteSettings, queries: list[int]) -> dict[str, Any]:
     """The rigid sliding match on the whole (joined) map at every query, per feature set:
-    median error and the signed along errors (see the module docstring)."""
+    median error, the signed along errors and the shift of the floor of the error vectors
+    (:func:`split_errors`; see the module docstring)."""
     R = sensor_to_world(walk)
     offset = fit_hard_iron(walk.mag_ut, R).offset_ut
     xy = walk.position_m[:, :2]
@@ -133,7 +136,7 @@ def field_floor(walk: MagneticWalk, st: KokSuiteSettings, queries: list[int]) ->
         ref = np.ascontiguousarray((ref - centre) * scale)
         feats = (_features(kind, field) - centre) * scale
         mxy = mmap.position_m[:, :2]
-        errs, along = [], []
+        errs, along, vec = [], [], []
         for i in queries:
             lo = max(int(np.searchsorted(arc, arc[i] - window - 0.2)), 0)
             _, q = resample_by_distance(arc[lo : i + 1], feats[lo : i + 1], st.spacing_m)
@@ -141,7 +144,10 @@ def field_floor(walk: MagneticWalk, st: KokSuiteSettings, queries: list[int]) ->
             got = mxy[r.end]
             errs.append(float(np.linalg.norm(got - xy[i])))
             along.append(_along_across(mxy, xy[i], got)[0])
-        out[label] = {"median_error_m": float(np.median(errs)), "along_m": along}
+            vec.append(got - xy[i])
+        split = split_errors(np.array(vec), walking_direction(walk.position_m)[queries])
+        out[label] = {"median_error_m": float(np.median(errs)), "along_m": along,
+                      "floor_shift_m": split["floor_shift_m"]}  # fmt: skip
     a = np.array([v["along_m"] for v in out.values()])
     out["along_correlation"] = np.corrcoef(a).round(3).tolist()
     return out
@@ -233,7 +239,12 @@ def frame_offset(walk: MagneticWalk, trace: list[dict[str, Any]]) -> dict[str, A
             way.append(u[tr["index"]])
     if not err:
         return {}
-    e, w = np.array(err), np.array(way)
+    return split_errors(np.array(err), np.array(way))
+
+
+def split_errors(e: np.ndarray, w: np.ndarray) -> dict[str, Any]:
+    """:func:`frame_offset`'s figures from error vectors ``e`` (N, 2) and the unit ways walked
+    ``w`` (N, 2) at them."""
     h = np.degrees(np.arctan2(w[:, 1], w[:, 0]))
     mean = e.mean(axis=0)
     # e = D + a·u + b·n (u the way walked, n its left): a shift of the floor, D, apart from
@@ -399,7 +410,8 @@ def format_text(reports: list[dict[str, Any]], table: bool) -> str:
                 f"{_fmt(b['median_error_m'], 9)} {_fmt(b['median_along_m'], 8)}"
             )
         ff = rep["field_floor"]
-        floor = ", ".join(f"{k} {v['median_error_m']:.3f} m" for k, v in ff.items()
+        floor = ", ".join(f"{k} {v['median_error_m']:.3f} m (shift {v['floor_shift_m']})"
+                          for k, v in ff.items()
                           if isinstance(v, dict))  # fmt: skip
         corr = ff["along_correlation"]
         lines.append(
