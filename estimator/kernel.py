@@ -26,7 +26,14 @@ from estimator.quaternion import (
 )
 from estimator.stance import ring_push, ring_resum, shoe_from_sums, threshold_statistic
 from estimator.types import FloatArray
-from estimator.zupt import CLIMB_RING, correct_swing, level_rise, level_swing
+from estimator.zupt import (
+    CLIMB_RING,
+    add_lever_velocity,
+    correct_swing,
+    level_rise,
+    level_swing,
+    lever_velocity,
+)
 
 # The output arrays, one row a final pose: t, position, velocity, orientation, std, stance,
 # heading, magnetometer used, stance statistic.
@@ -91,7 +98,11 @@ P_CLIMB_N = 51
 P_CLIMB_MAX_SLOPE = 52
 P_CLIMB_MIN_STRIDE = 53
 P_CLIMB_MIN_N = 54
-N_PAR = 55
+P_LEVER = 55
+P_LEVER_MIN_S = 56
+P_LEVER_RIDGE = 57
+P_LEVER_MAX = 58
+N_PAR = 59
 
 # Indices into the scalar state ``sc``.
 S_T_PREV = 0
@@ -137,7 +148,18 @@ S_CLIMB_COUNT = 39  # strides in the ring of climbs
 S_CLIMB_POS = 40  # where the next one goes
 S_CLIMB = 41  # the learnt climb per metre of stride (the ring's median), for the diagnostics
 S_CLIMB_RING = 42  # CLIMB_RING slots
-N_SC = S_CLIMB_RING + CLIMB_RING
+# The lever arm of the rolling foot (``_lever_accumulate``): the normal equations' six distinct
+# entries N00 N01 N02 N11 N12 N22 and right-hand side (3), the arm solved at the last rest (3),
+# the sensor's velocity at the last rest row (3), the previous row's specific force less
+# gravity (3), whether that row was at rest, and the rest time gathered, s.
+S_LV_N = S_CLIMB_RING + CLIMB_RING
+S_LV_C = S_LV_N + 6
+S_LV_R = S_LV_C + 3
+S_LV_VK1 = S_LV_R + 3
+S_LV_FPREV = S_LV_VK1 + 3
+S_LV_PREV_RAW = S_LV_FPREV + 3
+S_LV_TIME = S_LV_PREV_RAW + 1
+N_SC = S_LV_TIME + 1
 
 
 @jit
@@ -374,6 +396,7 @@ def _open_swing_with_pending(
     sw_v: FloatArray,
     v_hat: FloatArray,
     g: float,
+    sw_w: FloatArray,
 ) -> None:
     """Move the held rest rows, oldest first, to the head of the swing buffer and integrate their
     velocity (Eq. 13a, trapezoid) from rest; ``v_hat`` ends at their last velocity."""
@@ -385,6 +408,7 @@ def _open_swing_with_pending(
         sw_q[r] = pd_q[k]
         sw_acc[r] = pd_acc[k]
         sw_rate[r] = 0.0  # a foot at rest turns by nothing: no share of the tilt correction
+        sw_w[r] = 0.0
         sw_head[r] = pd_head[k]
         sw_mag[r] = pd_mag[k]
         sw_stat[r] = pd_stat[k]
@@ -413,6 +437,8 @@ def _remove_tilt_drift(
     g: float,
     max_angle_rad: float,
     profile: bool,
+    ox: float = 0.0,
+    oy: float = 0.0,
 ) -> None:
     """Attitude drift removal over a swing, the rotational twin of Eq. 13b (ours).
 
@@ -423,7 +449,8 @@ def _remove_tilt_drift(
     over the swing is spread over it in proportion to the angle turned, and the swing's
     accelerations are rotated again and re-integrated (Eq. 13a). A tilt error ε left in the
     swing leaks ε·a_forward into the vertical: a floor rising by 1–2 cm a stride on the x-io logs
-    without this.
+    without this. (``ox``, ``oy``): the horizontal velocity the swing should end with less the
+    one it starts with (the sensor's on the rolling foot), which is no drift.
     """
     ux = 0.0
     uy = 0.0
@@ -476,8 +503,8 @@ def _remove_tilt_drift(
             f = done / total
             hsum += 4.0 * f * (1.0 - f) * sw_dt[r]
         if hsum > 1e-6:
-            by = vx / (g * hsum)
-            bx = -vy / (g * hsum)
+            by = (vx - ox) / (g * hsum)
+            bx = -(vy - oy) / (g * hsum)
             if math.hypot(bx, by) < max_angle_rad:
                 done = 0.0
                 for r in range(j + 1):
@@ -626,6 +653,7 @@ def _reopen_swing(
     v_hat: FloatArray,
     a_k1: FloatArray,
     g: float,
+    sw_w: FloatArray,
 ) -> int:
     """Rows after a recovered stance at row j become the head of a new swing, their velocity
     integrated again from rest at row j (Eq. 13a, trapezoid). Returns the new row count."""
@@ -642,6 +670,7 @@ def _reopen_swing(
         sw_q[r] = sw_q[k]
         sw_acc[r] = sw_acc[k]
         sw_rate[r] = sw_rate[k]
+        sw_w[r] = sw_w[k]
         sw_head[r] = sw_head[k]
         sw_mag[r] = sw_mag[k]
         sw_stat[r] = sw_stat[k]
@@ -650,6 +679,125 @@ def _reopen_swing(
     v_hat[1] = vy
     v_hat[2] = vz
     return m
+
+
+@jit
+def _lever_accumulate(
+    sc: FloatArray,
+    wp: FloatArray,
+    wi: FloatArray,
+    a: FloatArray,
+    q: FloatArray,
+    g: float,
+    dt: float,
+    raw: bool,
+) -> None:
+    """Gather the rolling foot's lever arm from the rows at rest (ours).
+
+    A stance's zero velocity holds where the foot touches the ground, not at the sensor: the
+    foot rolls over its heel and its toes, and a sensor at r from the point it rolls about
+    (sensor frame) accelerates at ω̇ × r + ω × (ω × r) = ([ω̇]× + [ω]×²) r, what the
+    accelerometer reads less gravity. Over consecutive rest rows (ω̇ from their two rates, the
+    rest at their midpoint) the normal equations of that linear fit are summed.
+    """
+    r2x = 2.0 * (q[1] * q[3] - q[0] * q[2])  # third row of R (Eq. 8): the floor's up, sensor frame
+    r2y = 2.0 * (q[2] * q[3] + q[0] * q[1])
+    r2z = 1.0 - 2.0 * (q[1] * q[1] + q[2] * q[2])
+    fx = a[0] - g * r2x
+    fy = a[1] - g * r2y
+    fz = a[2] - g * r2z
+    if raw and sc[S_LV_PREV_RAW] > 0.5 and dt > 0.0:
+        dx = (wi[0] - wp[0]) / dt
+        dy = (wi[1] - wp[1]) / dt
+        dz = (wi[2] - wp[2]) / dt
+        mx = 0.5 * (wi[0] + wp[0])
+        my = 0.5 * (wi[1] + wp[1])
+        mz = 0.5 * (wi[2] + wp[2])
+        m2 = mx * mx + my * my + mz * mz
+        # M = [ω̇]× + ω ωᵀ − |ω|² I
+        m00 = mx * mx - m2
+        m01 = mx * my - dz
+        m02 = mx * mz + dy
+        m10 = my * mx + dz
+        m11 = my * my - m2
+        m12 = my * mz - dx
+        m20 = mz * mx - dy
+        m21 = mz * my + dx
+        m22 = mz * mz - m2
+        bx = 0.5 * (fx + sc[S_LV_FPREV])
+        by = 0.5 * (fy + sc[S_LV_FPREV + 1])
+        bz = 0.5 * (fz + sc[S_LV_FPREV + 2])
+        n = S_LV_N
+        sc[n] += m00 * m00 + m10 * m10 + m20 * m20
+        sc[n + 1] += m00 * m01 + m10 * m11 + m20 * m21
+        sc[n + 2] += m00 * m02 + m10 * m12 + m20 * m22
+        sc[n + 3] += m01 * m01 + m11 * m11 + m21 * m21
+        sc[n + 4] += m01 * m02 + m11 * m12 + m21 * m22
+        sc[n + 5] += m02 * m02 + m12 * m12 + m22 * m22
+        sc[S_LV_C] += m00 * bx + m10 * by + m20 * bz
+        sc[S_LV_C + 1] += m01 * bx + m11 * by + m21 * bz
+        sc[S_LV_C + 2] += m02 * bx + m12 * by + m22 * bz
+        sc[S_LV_TIME] += dt
+    sc[S_LV_FPREV] = fx
+    sc[S_LV_FPREV + 1] = fy
+    sc[S_LV_FPREV + 2] = fz
+    sc[S_LV_PREV_RAW] = 1.0 if raw else 0.0
+
+
+@jit
+def _lever_solve(sc: FloatArray, par: FloatArray) -> None:
+    """The lever arm from the gathered normal equations into ``sc[S_LV_R:+3]`` (sensor frame, m).
+
+    A foot turns mostly about one axis, along which the arm is not seen (nor does it matter:
+    ω × r ignores it), so a ridge of ``P_LEVER_RIDGE`` times the mean diagonal pulls what the
+    rows cannot tell towards zero. Zero until ``P_LEVER_MIN_S`` of rest is gathered, and zero if
+    the fit is longer than ``P_LEVER_MAX`` (no foot is that long: the model does not hold).
+    """
+    n = S_LV_N
+    r = S_LV_R
+    sc[r] = 0.0
+    sc[r + 1] = 0.0
+    sc[r + 2] = 0.0
+    if sc[S_LV_TIME] < par[P_LEVER_MIN_S]:
+        return
+    lam = par[P_LEVER_RIDGE] * (sc[n] + sc[n + 3] + sc[n + 5]) / 3.0
+    a00 = sc[n] + lam
+    a01 = sc[n + 1]
+    a02 = sc[n + 2]
+    a11 = sc[n + 3] + lam
+    a12 = sc[n + 4]
+    a22 = sc[n + 5] + lam
+    c0, c1, c2 = sc[S_LV_C], sc[S_LV_C + 1], sc[S_LV_C + 2]
+    # Cramer's rule on the symmetric 3 × 3
+    k00 = a11 * a22 - a12 * a12
+    k01 = a02 * a12 - a01 * a22
+    k02 = a01 * a12 - a02 * a11
+    det = a00 * k00 + a01 * k01 + a02 * k02
+    if not abs(det) > 1e-300:
+        return
+    k11 = a00 * a22 - a02 * a02
+    k12 = a01 * a02 - a00 * a12
+    k22 = a00 * a11 - a01 * a01
+    x = (k00 * c0 + k01 * c1 + k02 * c2) / det
+    y = (k01 * c0 + k11 * c1 + k12 * c2) / det
+    z = (k02 * c0 + k12 * c1 + k22 * c2) / det
+    if math.sqrt(x * x + y * y + z * z) > par[P_LEVER_MAX]:
+        return
+    sc[r] = x
+    sc[r + 1] = y
+    sc[r + 2] = z
+
+
+@jit
+def _set_rest_lever_velocity(sc: FloatArray, q: FloatArray, w: FloatArray, on: bool) -> None:
+    """The sensor's velocity on the rolling foot at the latest rest row (where the next swing's
+    Eq. 13b starts), from the arm solved at the last rest."""
+    if not on:
+        return
+    vx, vy, vz = lever_velocity(q, w[0], w[1], w[2], sc[S_LV_R : S_LV_R + 3])
+    sc[S_LV_VK1] = vx
+    sc[S_LV_VK1 + 1] = vy
+    sc[S_LV_VK1 + 2] = vz
 
 
 @jit
@@ -685,6 +833,7 @@ def process(
     sw_stat: FloatArray,
     sw_acc: FloatArray,
     sw_rate: FloatArray,
+    sw_w: FloatArray,
     pd_t: FloatArray,
     pd_dt: FloatArray,
     pd_q: FloatArray,
@@ -718,6 +867,10 @@ def process(
     zero3 = np.zeros(3)
     q0c = qconj(q0)
     w_i = np.empty(3)  # this sample's angular rate less the learnt bias, rad/s
+    w_p = np.empty(3)  # the previous sample's
+    lever = par[P_LEVER] > 0.5
+    lv_a = np.zeros(3)  # the sensor's velocity on the rolling foot at a swing's start, m/s
+    lv_b = np.zeros(3)  # ... and at its end
     for i in range(t_in.shape[0]):
         t = t_in[i]
         dt = 0.0 if math.isnan(sc[S_T_PREV]) else max(t - sc[S_T_PREV], 0.0)
@@ -772,6 +925,7 @@ def process(
         if sc[S_GYRO_PREV_SET] < 0.5:
             gyro_prev[:] = w_i
             sc[S_GYRO_PREV_SET] = 1.0
+        w_p[:] = gyro_prev
         wx = 0.5 * (gyro_prev[0] + w_i[0])
         wy = 0.5 * (gyro_prev[1] + w_i[1])
         wz = 0.5 * (gyro_prev[2] + w_i[2])
@@ -821,6 +975,8 @@ def process(
         a_prev[0] = anx
         a_prev[1] = any_
         a_prev[2] = anz
+        if lever:
+            _lever_accumulate(sc, w_p, w_i, acc[i], q, g, dt, raw)
         std0 = par[P_INITIAL_STD]
         frac = par[P_DRIFT_FRACTION]
 
@@ -869,6 +1025,7 @@ def process(
                         n_out, t, p, zero3, q, std, True, yaw_now, mag_used, stat, out
                     )  # fmt: skip
                     sc[S_T_K1] = t
+                    _set_rest_lever_velocity(sc, q, w_i, lever)
                     continue
                 # Hold the last rest rows back: when the foot lifts, the test notices only
                 # some samples later, and those samples belong to the swing.
@@ -907,8 +1064,10 @@ def process(
                 _open_swing_with_pending(
                     pd_t, pd_dt, pd_q, pd_acc, pd_head, pd_mag, pd_stat, int(sc[S_PD_HEAD]),
                     n_pd, sw_t, sw_dt, sw_q, sw_acc, sw_rate, sw_head, sw_mag, sw_stat, sw_v,
-                    v_hat, g,
+                    v_hat, g, sw_w,
                 )  # fmt: skip
+                # The held rows are taken as not turning (above): the swing starts from rest.
+                sc[S_LV_VK1 : S_LV_VK1 + 3] = 0.0
                 sc[S_N_SWING] = n_pd
                 sc[S_PD_N] = 0
                 sc[S_PD_HEAD] = 0
@@ -927,6 +1086,7 @@ def process(
         sw_stat[k] = stat
         sw_acc[k] = acc[i]
         sw_rate[k] = math.sqrt(w_i[0] ** 2 + w_i[1] ** 2 + w_i[2] ** 2)
+        sw_w[k] = w_i
         sc[S_N_SWING] = k + 1
         n_sw = k + 1
 
@@ -969,17 +1129,36 @@ def process(
         else:
             j = n_sw - 1
             up_lo, up_hi = 0, 0
+        start_at_rest = v_seg[0] == 0.0 and v_seg[1] == 0.0 and v_seg[2] == 0.0
+        lv_a[:] = 0.0
+        lv_b[:] = 0.0
+        if rest and lever:
+            # Zero velocity at the contact point: the sensor ends (and, from a rest, starts) the
+            # swing at the rolling foot's ω × r, not at zero.
+            _lever_solve(sc, par)
+            if start_at_rest:
+                lv_a[:] = sc[S_LV_VK1 : S_LV_VK1 + 3]
+            bx, by, bz = lever_velocity(
+                sw_q[j], sw_w[j, 0], sw_w[j, 1], sw_w[j, 2], sc[S_LV_R : S_LV_R + 3]
+            )
+            lv_b[0] = bx
+            lv_b[1] = by
+            lv_b[2] = bz
         if rest and par[P_TILT] > 0.5:
             _remove_tilt_drift(
                 sw_t, sw_dt, sw_q, sw_acc, sw_rate, sw_v, j, n_sw, up_lo, up_hi, sc[S_T_K1],
                 v_seg, a_k1, q, g, par[P_TILT_MAX], par[P_TILT_PROFILE] > 0.5,
+                lv_b[0] - lv_a[0], lv_b[1] - lv_a[1],
             )  # fmt: skip
         # Close the swing at row j (k2): drift removal (Eq. 13b) and positions (Eq. 14).
-        start_at_rest = v_seg[0] == 0.0 and v_seg[1] == 0.0 and v_seg[2] == 0.0
         if rest:
             # The velocity drift this stance removes (Eq. 13b's v̂(k2)), for the diagnostics.
             sc[S_DRIFT_SUM] += math.sqrt(sw_v[j, 0] ** 2 + sw_v[j, 1] ** 2 + sw_v[j, 2] ** 2)
         length = correct_swing(sw_t, sw_dt, sw_v, j + 1, sc[S_T_K1], p, v_seg, rest, tmp_v, tmp_p)
+        if rest and lever:
+            length = add_lever_velocity(
+                sw_t, sw_dt, tmp_v, tmp_p, j + 1, sc[S_T_K1], p, lv_a, lv_b
+            )  # fmt: skip
         if rest and start_at_rest and par[P_LEVEL_MAX] > 0.0:
             run_m = math.hypot(tmp_p[j, 0] - p[0], tmp_p[j, 1] - p[1])
             rise_m = tmp_p[j, 2] - p[2]
@@ -1045,6 +1224,7 @@ def process(
             sc[S_IN_SWING] = 0.0
             sc[S_SWINGS] += 1.0
             sc[S_T_K1] = t
+            _set_rest_lever_velocity(sc, q, w_i, lever)
             v_hat[:] = 0.0
             v_seg[:] = 0.0
             sc[S_N_SWING] = 0
@@ -1054,10 +1234,11 @@ def process(
             sc[S_SWINGS] += 1.0
             sc[S_SWINGS_RECOVERED] += 1.0
             sc[S_T_K1] = sw_t[j]
+            sc[S_LV_VK1 : S_LV_VK1 + 3] = lv_b
             v_seg[:] = 0.0
             m = _reopen_swing(
                 sw_t, sw_dt, sw_q, sw_acc, sw_rate, sw_head, sw_mag, sw_stat, sw_v, j, n_sw,
-                v_hat, a_k1, g,
+                v_hat, a_k1, g, sw_w,
             )  # fmt: skip
             sc[S_N_SWING] = m
             if sc[S_RAW_RUN] > 0:
@@ -1067,6 +1248,7 @@ def process(
             # A swing too long to be a step: pass it through uncorrected and flag it.
             sc[S_SWINGS_FORCED] += 1.0
             sc[S_T_K1] = sw_t[j]
+            sc[S_LV_VK1 : S_LV_VK1 + 3] = 0.0
             v_seg[:] = tmp_v[j]
             v_hat[:] = tmp_v[j]
             sc[S_N_SWING] = 0

@@ -29,7 +29,7 @@ from estimator.settings import (
 )
 from estimator.stance import DETECTOR_CODES
 from estimator.types import FloatArray, Pose, PoseBatch, Samples
-from estimator.zupt import CLIMB_RING, correct_swing
+from estimator.zupt import CLIMB_RING, add_lever_velocity, correct_swing, lever_velocity
 
 MAG_FRESH_S = 0.1  # a magnetometer sample older than this is not used for heading, s
 
@@ -37,7 +37,7 @@ _STATE_ARRAYS = (
     "sc", "q", "q0", "v_hat", "p", "v_seg", "gyro_prev", "gb", "a_prev", "a_k1", "kf_x", "kf_P",
     "ring_a", "ring_g", "ring_sums",
     "sw_t", "sw_dt", "sw_v", "sw_q", "sw_head", "sw_mag", "sw_stat", "sw_acc", "sw_rate",
-    "pd_t", "pd_dt", "pd_q", "pd_acc", "pd_head", "pd_mag", "pd_stat",
+    "sw_w", "pd_t", "pd_dt", "pd_q", "pd_acc", "pd_head", "pd_mag", "pd_stat",
 )  # fmt: skip
 
 
@@ -111,6 +111,10 @@ def _params(s: EstimatorSettings, ring: int) -> FloatArray:
     par[K.P_CLIMB_MAX_SLOPE] = s.zupt.level_climb_max_slope
     par[K.P_CLIMB_MIN_STRIDE] = s.zupt.level_climb_min_stride_m
     par[K.P_CLIMB_MIN_N] = s.zupt.level_climb_min_strides
+    par[K.P_LEVER] = float(s.zupt.lever_arm and s.zupt.enabled)
+    par[K.P_LEVER_MIN_S] = s.zupt.lever_arm_min_s
+    par[K.P_LEVER_RIDGE] = s.zupt.lever_arm_ridge
+    par[K.P_LEVER_MAX] = s.zupt.lever_arm_max_m
     return par
 
 
@@ -193,6 +197,17 @@ class Estimator:
             p = np.empty((j + 1, 3))
             correct_swing(a["sw_t"], a["sw_dt"], a["sw_v"], j + 1, sc[K.S_T_K1], a["p"],
                           a["v_seg"], bool(confirmed), v, p)  # fmt: skip
+            if confirmed and self._par[K.P_LEVER] > 0.5:
+                # As the kernel closes a swing: the sensor's velocity on the rolling foot.
+                K._lever_solve(sc, self._par)
+                r = sc[K.S_LV_R : K.S_LV_R + 3]
+                va = sc[K.S_LV_VK1 : K.S_LV_VK1 + 3].copy()
+                if np.any(a["v_seg"] != 0.0):
+                    va[:] = 0.0
+                w = a["sw_w"][j]
+                vb = np.array(lever_velocity(a["sw_q"][j], w[0], w[1], w[2], r))
+                add_lever_velocity(a["sw_t"], a["sw_dt"], v, p, j + 1, sc[K.S_T_K1], a["p"],
+                                   va, vb)  # fmt: skip
             rows = np.arange(n_sw)
             pos = np.concatenate([p, np.repeat(p[-1:], n_sw - j - 1, axis=0)])
             vel = np.concatenate([v, np.zeros((n_sw - j - 1, 3))])
@@ -339,7 +354,11 @@ class Estimator:
                 z["cal_bias"].copy(), float(cal[0]), z["cal_q0"].copy(), float(cal[1]),
                 bool(cal[2] > 0.5), float(cal[3]), float(cal[4]),
             )  # fmt: skip
-            est._arrays = {name: z["s_" + name].copy() for name in _STATE_ARRAYS}
+            est._arrays = {
+                name: z["s_" + name].copy() for name in _STATE_ARRAYS if "s_" + name in z.files
+            }
+            if "sw_w" not in est._arrays:  # a snapshot from before the swing kept its rates
+                est._arrays["sw_w"] = np.zeros((est._arrays["sw_rate"].shape[0], 3))
             if "sw_cap" in z.files:  # the swing buffer's rows in use: back to its capacity
                 cap = int(z["sw_cap"][0])
                 for name in _STATE_ARRAYS:
@@ -422,6 +441,7 @@ class Estimator:
             "sw_stat": np.zeros(cap),
             "sw_acc": np.zeros((cap, 3)),
             "sw_rate": np.zeros(cap),
+            "sw_w": np.zeros((cap, 3)),
             "pd_t": np.zeros(lookback),
             "pd_dt": np.zeros(lookback),
             "pd_q": np.zeros((lookback, 4)),
@@ -486,6 +506,7 @@ class Estimator:
             a["ring_a"], a["ring_g"], a["ring_sums"], a["sw_t"], a["sw_dt"], a["sw_v"], a["sw_q"],
             a["sw_head"],
             a["sw_mag"], a["sw_stat"], a["sw_acc"], a["sw_rate"],
+            a["sw_w"],
             a["pd_t"], a["pd_dt"], a["pd_q"], a["pd_acc"], a["pd_head"], a["pd_mag"], a["pd_stat"],
             tmp_v, tmp_p, *out,
         )  # fmt: skip

@@ -199,6 +199,27 @@ class ZuptSettings:
     the learnt climb nothing (a 1:12 ramp climbs 0.083), dimensionless."""
     level_climb_min_stride_m: float = 0.3
     """Strides shorter than this (a turn on the spot, a shuffle) teach it nothing either, m."""
+    lever_arm: bool = False
+    """Zero velocity at the foot's contact point, not at the sensor (ours; see
+    ``kernel._lever_accumulate``): a foot rolls over its heel and toes at 1–3 rad/s while it is
+    taken as at rest, and a sensor r from the point it rolls about moves at ω × r (0.1–0.2 m/s
+    at heel-off on the shared logs). r (sensor frame) is fitted to the rest rows' acceleration,
+    ω̇ × r + ω × (ω × r), and each swing's Eq. 13b starts and ends at the sensor's velocity
+    R (ω × r) instead of zero. Off by default: it lengthens the SensorConnect strides (path
+    0.937/0.954/0.952/0.960/0.916 → 0.973/0.981/0.980/0.992/0.935 of the footprints' on
+    _31–_35) and lowers their mean error over the footfalls (0.410/0.606/0.661/0.415/1.595 →
+    0.312/0.372/0.323/0.271/1.487 m) and SensorConnectData_34's final error (2.65 → 2.12 %), but
+    the final errors of _31/_32/_33/_35 rise (0.48/0.34/0.09/2.96 → 1.46/0.52/0.29/3.28 %: _31's
+    last U-turn no longer cancels the short strides' error) and long_walk's loop (0.158 →
+    0.212 m); the simulated walker's foot does not roll, and there the fit finds a spurious arm
+    (noiseless R1 0.08 → 0.15 %). See docs/estimator.md and bench/lever_arm.py."""
+    lever_arm_min_s: float = 2.0
+    """The fitted arm is used once this much rest time has gone into it, s (before: r = 0)."""
+    lever_arm_ridge: float = 0.01
+    """Ridge of the fit, a fraction of its normal matrix's mean diagonal: a foot turns mostly
+    about one axis, along which r is not seen (and ω × r does not depend on it)."""
+    lever_arm_max_m: float = 0.3
+    """A fitted arm longer than this (a foot is about 0.27 m long) is not a foot's: r = 0, m."""
     drift_fraction: float = 0.01
     """Position uncertainty grows by this fraction of the distance walked (1-sigma)."""
     initial_std_m: float = 0.05

@@ -7,6 +7,7 @@ import math
 import numpy as np
 
 from estimator.jit import jit
+from estimator.quaternion import rotate3
 from estimator.types import FloatArray
 
 
@@ -140,3 +141,66 @@ def zupt_batch(
     p = np.empty((n, 3))
     correct_swing(t_s, dt, v_hat, n, t_k1, np.zeros(3), np.zeros(3), True, v, p)
     return v, p
+
+
+@jit
+def lever_velocity(
+    q: FloatArray, wx: float, wy: float, wz: float, r: FloatArray
+) -> tuple[float, float, float]:
+    """Floor-frame velocity of the IMU on a foot that turns at ω (sensor frame, rad/s) about a
+    point fixed on the ground at −r from it (sensor frame, m): v = R (ω × r), m/s.
+
+    A stance's zero velocity holds at the foot's contact point, not at the sensor: while the foot
+    rolls (heel-off, at 1–3 rad/s on the shared logs, and the sensor 4–9 cm from the point it
+    rolls about) the sensor moves at 0.1–0.2 m/s.
+    """
+    cx = wy * r[2] - wz * r[1]
+    cy = wz * r[0] - wx * r[2]
+    cz = wx * r[1] - wy * r[0]
+    return rotate3(q, cx, cy, cz)
+
+
+@jit
+def add_lever_velocity(
+    t_s: FloatArray,
+    dt_s: FloatArray,
+    v_out: FloatArray,
+    p_out: FloatArray,
+    n: int,
+    t_k1: float,
+    p_start: FloatArray,
+    va: FloatArray,
+    vb: FloatArray,
+) -> float:
+    """A swing corrected to rest at both ends (``correct_swing``, rows 0..n−1) moved to start at
+    velocity ``va`` (at ``t_k1``) and end at ``vb`` (row n−1), the sensor's velocities on the
+    rolling foot (:func:`lever_velocity`): Eq. 13b with v(k1) = va and v(k2) = vb adds
+    va (1 − f) + vb f to every row, f = (t − t_k1)/T, and the positions follow by the trapezoid
+    (Eq. 14) from ``p_start``. Returns the new horizontal path length, m."""
+    span = t_s[n - 1] - t_k1
+    if not span > 0.0:
+        return 0.0
+    ex, ey, ez = va[0], va[1], va[2]  # the added velocity at the start
+    sx = 0.0
+    sy = 0.0
+    sz = 0.0
+    length = 0.0
+    px, py = p_start[0], p_start[1]
+    for i in range(n):
+        f = (t_s[i] - t_k1) / span
+        nx = va[0] * (1.0 - f) + vb[0] * f
+        ny = va[1] * (1.0 - f) + vb[1] * f
+        nz = va[2] * (1.0 - f) + vb[2] * f
+        sx += 0.5 * (ex + nx) * dt_s[i]
+        sy += 0.5 * (ey + ny) * dt_s[i]
+        sz += 0.5 * (ez + nz) * dt_s[i]
+        ex, ey, ez = nx, ny, nz
+        v_out[i, 0] += nx
+        v_out[i, 1] += ny
+        v_out[i, 2] += nz
+        p_out[i, 0] += sx
+        p_out[i, 1] += sy
+        p_out[i, 2] += sz
+        length += math.hypot(p_out[i, 0] - px, p_out[i, 1] - py)
+        px, py = p_out[i, 0], p_out[i, 1]
+    return length

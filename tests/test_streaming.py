@@ -84,8 +84,16 @@ def _straight_drift() -> EstimatorSettings:
     return s.with_(heading=heading)
 
 
+def _lever_arm() -> EstimatorSettings:
+    """Zero velocity at the rolling foot's contact point; the arm used after 0.2 s of rest, so
+    that the short recordings here see it (its fit is state carried over rests and swings)."""
+    s = _base()
+    return s.with_(zupt=replace(s.zupt, lever_arm=True, lever_arm_min_s=0.2))
+
+
 VARIANTS: dict[str, Callable[[], EstimatorSettings]] = {
     "defaults": _base,
+    "lever-arm": _lever_arm,
     "straight-walk-drift": _straight_drift,
     "gyro-bias-learning": _bias_learning,
     "gyro-bias-sway-gated": _bias_learning_sway_gated,
@@ -189,6 +197,7 @@ def test_push_in_any_chunks_equals_one_run(
     "variant",
     [
         "defaults",
+        "lever-arm",
         "heading+threshold",
         "swing-lookback",
         "gyro-bias-learning",
