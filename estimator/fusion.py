@@ -185,8 +185,18 @@ class FusionSettings:
     """Output positions within this of the mapped route snap onto it (0: off)."""
     track_heading: bool = True
     """Correct the IMU track's yaw from the fused matches (``_fit_track_heading``)."""
-    track_heading_m: float = 30.0
-    """… over the matches of the last this many metres walked (fitted once they span half)."""
+    track_heading_m: float = 20.0
+    """… over the matches of the last this many metres walked (fitted once they span half).
+    The foot IMU's yaw error steps at turns (tuning walk R2-t2: 4-6° at each of its right-hand
+    corners, 23° by the end), so a fit over 30 m mixes two legs' errors, its residual fails
+    ``acquire_max_residual_m`` and the yaw stays as it was (8-10° off on R2-t2's later legs, the
+    estimate on the route's line rather than the foot's 0.09 m right of it, a velocity bias of
+    0.1 m/s learnt to make up for it). On the tuning seeds 7000+ (bench/fusion_error_budget.py,
+    fused mean error R1/R2/R3): 30 m 0.166/0.190/0.219, 20 m 0.155/0.161/0.158, 15 m
+    0.159/0.156/0.155, 12 m 0.160/0.156/0.160, 10 m 0.167/0.160/0.164; bench/calibration.py
+    (the guidance suite's 18 walks), 30 -> 20 m: mean error 0.59 -> 0.33 m (turn-back walks
+    2.28 -> 0.48 m), footfalls over 2 std 4.5 -> 1.2 %, turns guided 53 -> 53 of 58 (15 m: 51),
+    walks meeting every bar 15 -> 16 of 18 (15 m: 14)."""
     foot_offset_min_stride_m: float = 0.4
     """Strides shorter than this do not teach the foot's yaw offset."""
     acquire_min_m: float = 8.0
