@@ -697,8 +697,8 @@ def _lever_accumulate(
     A stance's zero velocity holds where the foot touches the ground, not at the sensor: the
     foot rolls over its heel and its toes, and a sensor at r from the point it rolls about
     (sensor frame) accelerates at ω̇ × r + ω × (ω × r) = ([ω̇]× + [ω]×²) r, what the
-    accelerometer reads less gravity. Over consecutive rest rows (ω̇ from their two rates, the
-    rest at their midpoint) the normal equations of that linear fit are summed.
+    accelerometer reads less gravity. Over consecutive rest rows (``raw``; ω̇ from their two
+    rates, the rest at their midpoint) the normal equations of that linear fit are summed.
     """
     r2x = 2.0 * (q[1] * q[3] - q[0] * q[2])  # third row of R (Eq. 8): the floor's up, sensor frame
     r2y = 2.0 * (q[2] * q[3] + q[0] * q[1])
@@ -976,7 +976,10 @@ def process(
         a_prev[1] = any_
         a_prev[2] = anz
         if lever:
-            _lever_accumulate(sc, w_p, w_i, acc[i], q, g, dt, raw)
+            # Only rows of a confirmed stance (flat foot, heel-off: the roll over the toes that
+            # the next swing starts from), not those still held in the swing (the heel strike's
+            # impact and sole compression, which no fixed pivot explains).
+            _lever_accumulate(sc, w_p, w_i, acc[i], q, g, dt, raw and sc[S_IN_SWING] < 0.5)
         std0 = par[P_INITIAL_STD]
         frac = par[P_DRIFT_FRACTION]
 

@@ -202,17 +202,18 @@ class ZuptSettings:
     lever_arm: bool = False
     """Zero velocity at the foot's contact point, not at the sensor (ours; see
     ``kernel._lever_accumulate``): a foot rolls over its heel and toes at 1–3 rad/s while it is
-    taken as at rest, and a sensor r from the point it rolls about moves at ω × r (0.1–0.2 m/s
-    at heel-off on the shared logs). r (sensor frame) is fitted to the rest rows' acceleration,
-    ω̇ × r + ω × (ω × r), and each swing's Eq. 13b starts and ends at the sensor's velocity
-    R (ω × r) instead of zero. Off by default: it lengthens the SensorConnect strides (path
-    0.937/0.954/0.952/0.960/0.916 → 0.973/0.981/0.980/0.992/0.935 of the footprints' on
-    _31–_35) and lowers their mean error over the footfalls (0.410/0.606/0.661/0.415/1.595 →
-    0.312/0.372/0.323/0.271/1.487 m) and SensorConnectData_34's final error (2.65 → 2.12 %), but
-    the final errors of _31/_32/_33/_35 rise (0.48/0.34/0.09/2.96 → 1.46/0.52/0.29/3.28 %: _31's
-    last U-turn no longer cancels the short strides' error) and long_walk's loop (0.158 →
-    0.212 m); the simulated walker's foot does not roll, and there the fit finds a spurious arm
-    (noiseless R1 0.08 → 0.15 %). See docs/estimator.md and bench/lever_arm.py."""
+    taken as at rest, and a sensor r from the point it rolls about moves at ω × r (0.09–0.17 m/s
+    at the lift-off on the shared logs). r (sensor frame) is fitted to the acceleration of the
+    confirmed stances' rows, ω̇ × r + ω × (ω × r), and each swing's Eq. 13b starts and ends at
+    the sensor's velocity R (ω × r) instead of zero. Off by default: it lengthens the
+    SensorConnect strides (path 0.937/0.954/0.952/0.960/0.916 → 0.973/0.986/0.983/0.994/0.926 of
+    the footprints' on _31–_35) and lowers their mean error over the footfalls
+    (0.410/0.606/0.661/0.415/1.595 → 0.310/0.329/0.338/0.268/1.211 m) and the final error of
+    _34/_35 (2.65/2.96 → 2.07/2.70 %), but the final errors of _31/_32/_33 rise (0.48/0.34/0.09
+    → 1.45/0.44/0.41 %: _31's last U-turn no longer cancels the short strides' error) and
+    long_walk's loop (0.158 → 0.230 m); the simulated walker's foot does not roll, and there the
+    fit finds a spurious arm (noiseless R1/R3 0.08/0.04 → 0.15/0.16 %). See docs/estimator.md
+    and bench/lever_arm.py."""
     lever_arm_min_s: float = 2.0
     """The fitted arm is used once this much rest time has gone into it, s (before: r = 0)."""
     lever_arm_ridge: float = 0.01
