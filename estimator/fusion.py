@@ -197,6 +197,19 @@ class FusionSettings:
     (the guidance suite's 18 walks), 30 -> 20 m: mean error 0.59 -> 0.33 m (turn-back walks
     2.28 -> 0.48 m), footfalls over 2 std 4.5 -> 1.2 %, turns guided 53 -> 53 of 58 (15 m: 51),
     walks meeting every bar 15 -> 16 of 18 (15 m: 14)."""
+    corner_place: bool = True
+    """A match near a corner places the body on the circle the matcher rounds the corner on
+    (``MapMatcher.rounded_place``, ``MatcherSettings.corner_radius_m``), not on the map's line:
+    the walker cuts the corner (0.41 m inside the vertex at a 90° corner rounded on 1 m), and
+    the map's place is only the nearest point of the line; only while his last stride runs
+    within 45° of the circle (``_rounded_body``: a walker who goes on past the corner, a wrong
+    turn, is not put on it). False: on the line. Within 1 m of a corner's vertex the fused
+    measurement's across-route spread on the line was 0.21-0.23 m, against 0.09 m elsewhere.
+    On the tuning seeds 7000+, bench/fusion_error_budget.py (fused mean error R1/R2/R3):
+    0.155/0.161/0.158 -> 0.148/0.147/0.149 m; bench/calibration.py (18 walks): the routes'
+    mean error 0.164 -> 0.154 m, walks meeting every bar 16 -> 17, turns guided 53 -> 53 of
+    58, the wrong-turn walks' worst unflagged error 1.30 -> 1.38 m (without the 45° check
+    1.51 m, and a turn-back walk's mean error 0.24 -> 0.72 m)."""
     foot_offset_min_stride_m: float = 0.4
     """Strides shorter than this do not teach the foot's yaw offset."""
     acquire_min_m: float = 8.0
@@ -1177,19 +1190,39 @@ class FusedEstimator:
         n = float(np.linalg.norm(t))
         return t / n if n > 0 else np.zeros(2)
 
-    def _body_from_match(self, m: Match) -> FloatArray:
-        """The body's place implied by a match of the MTS's: ``mts_ahead_m`` behind it."""
+    def _body_from_match(self, m: Match, d: float) -> FloatArray:
+        """The body's place implied by a match of the MTS's made at IMU arc d: ``mts_ahead_m``
+        behind it (on the matcher's rounded corner there, ``corner_place``)."""
+        rounded = self._rounded_body(m, d)
+        if rounded is not None:
+            return rounded[0]
         t = self._map_tangent(m.index) * m.direction
         out: FloatArray = m.xy_m - self.settings.mts_ahead_m * t
         return out
+
+    def _rounded_body(self, m: Match, d: float) -> tuple[FloatArray, FloatArray] | None:
+        """The body's point and unit tangent (along the map) on the corner the matcher rounds
+        at the body's place, ``mts_ahead_m`` behind the match's (``corner_place``), if the
+        walker's last stride to IMU arc d runs within 45° of that tangent (he is turning with
+        the corner, not walking on past it); None away from a corner or otherwise."""
+        if not self.settings.corner_place or self.matcher is None:
+            return None
+        got = self.matcher.rounded_place(m.s_m - m.direction * self.settings.mts_ahead_m)
+        if got is None:
+            return None
+        v = self._track_rotation() @ (self._imu_xy_at(d) - self._imu_xy_at(d - 1.2))
+        if not float(v @ got[1]) * m.direction >= math.cos(math.pi / 4) * float(np.hypot(*v)) > 0:
+            return None
+        return got
 
     def _foot_from_match(self, m: Match, d: float) -> FloatArray:
         """The foot's position implied by a match made at IMU arc d: the body's place, then the
         foot at the IMU's offset from the body (its progress since d, and ``foot_lateral_m`` to
         the right of the walking direction)."""
-        t = self._map_tangent(m.index) * m.direction
+        rounded = self._rounded_body(m, d)
+        t = (self._map_tangent(m.index) if rounded is None else rounded[1]) * m.direction
         right = np.array([t[1], -t[0]])
-        out: FloatArray = (self._body_from_match(m) + self._foot_minus_body(d)
+        out: FloatArray = (self._body_from_match(m, d) + self._foot_minus_body(d)
                            + self.settings.foot_lateral_m * right)  # fmt: skip
         return out
 
@@ -1308,7 +1341,7 @@ class FusedEstimator:
         places' (least squares about the centroids, as ``fit_rotation_z``). The foot IMU's yaw
         drifts (its heading filter sees the building's field); the matched places do not."""
         st = self.settings
-        self._track.append((self._imu_xy_at(d), self._body_from_match(m), d))
+        self._track.append((self._imu_xy_at(d), self._body_from_match(m, d), d))
         while self._track and self._track[0][2] < d - st.track_heading_m:
             self._track.popleft()
         if self._track[-1][2] - self._track[0][2] < 0.5 * st.track_heading_m:

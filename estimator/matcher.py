@@ -393,6 +393,45 @@ class MapMatcher:
         go(float(mp.s_m[-1]))
         return np.array(s_k), np.array(w_k)
 
+    def rounded_place(self, s_m: float) -> tuple[FloatArray, FloatArray] | None:
+        """Where a walker rounding the map's corners on ``corner_radius_m`` (as
+        ``_corner_warp`` has him) is when his place is map arc ``s_m``: the point of his
+        circle whose nearest point of the map's line is at ``s_m`` (the circle's bisector for
+        the arcs next to the vertex that no point of it is nearest to), and the circle's unit
+        tangent there along the map; None away from every corner (or with
+        ``corner_radius_m`` 0). A place on the line is up to r·(1/cos(θ/2) − 1) from him
+        there: 0.41 m on a 90° corner rounded on 1 m."""
+        if self._warp is None:
+            return None
+        mp = self.map
+        sp = mp.spacing_m
+        for sv, th_signed, room_in, room_out in self._corners:
+            th = abs(th_signed)
+            tan_half = math.tan(0.5 * th)
+            r = min(self.settings.corner_radius_m, min(room_in, room_out) / max(tan_half, 1e-9))
+            dd = r * tan_half
+            if r <= 0.0 or not sv - dd < s_m < sv + dd:
+                continue
+            iv = sv / sp
+            v = mp.xy_at(iv)
+            a, c = mp.xy_at(iv - dd / sp), mp.xy_at(iv + dd / sp)  # the circle's tangent points
+            u1 = (v - a) / max(float(np.linalg.norm(v - a)), 1e-9)
+            u2 = (c - v) / max(float(np.linalg.norm(c - v)), 1e-9)
+            side = 1.0 if th_signed > 0 else -1.0  # + left: the circle is left of both legs
+            n1 = side * np.array([-u1[1], u1[0]])
+            n2 = side * np.array([-u2[1], u2[0]])
+            lim = math.sin(0.5 * th)  # the bisector
+            if s_m <= sv:  # on the first leg's side: nearest point on the first leg
+                phi = math.asin(min((s_m - (sv - dd)) / r, lim))
+                p = a + r * math.sin(phi) * u1 + r * (1.0 - math.cos(phi)) * n1
+                t = math.cos(phi) * u1 + math.sin(phi) * n1
+            else:
+                phi = math.asin(min(((sv + dd) - s_m) / r, lim))
+                p = c - r * math.sin(phi) * u2 + r * (1.0 - math.cos(phi)) * n2
+                t = math.cos(phi) * u2 - math.sin(phi) * n2
+            return p, t
+        return None
+
     def _warp_for(
         self, d: float, index: float, direction: int, track: tuple[FloatArray, FloatArray] | None
     ) -> tuple[FloatArray, FloatArray] | None:

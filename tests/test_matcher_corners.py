@@ -134,3 +134,30 @@ def test_a_matcher_rounds_each_corner_at_the_tracks_radius() -> None:
     assert s_k[-1] - w_k[-1] == pytest.approx(1.8 * (2.0 - math.pi / 2), abs=0.03)
     # Without a track: the default radius.
     assert mt._warp_for(d, end, 1, None) is mt._warp
+
+
+@pytest.mark.parametrize("corner", [(10.0, 10.0), (10.0, -10.0)])  # a left and a right turn
+def test_the_rounded_place_is_on_the_walkers_circle(corner: tuple[float, float]) -> None:
+    """``rounded_place``: where a walker rounding the corner on 1 m is when his place (the
+    nearest point of the map's line) is at a map arc; on the circle, inside the corner."""
+    mmap = _line_map(np.array([[0.0, 0.0], [10.0, 0.0], list(corner)]))
+    mt = _matcher(mmap)
+    assert mt.rounded_place(5.0) is None and mt.rounded_place(15.0) is None  # the straights
+    centre = np.array([9.0, math.copysign(1.0, corner[1])])  # tangent to both legs, r 1 m
+    for s in (9.05, 9.3, 9.6, 9.9, 10.0, 10.1, 10.4, 10.7, 10.95):
+        got = mt.rounded_place(s)
+        assert got is not None
+        p, t = got
+        assert float(np.linalg.norm(p - centre)) == pytest.approx(1.0, abs=0.01)
+        assert float(np.linalg.norm(t)) == pytest.approx(1.0, abs=1e-9)
+        assert abs(float(t @ (p - centre))) < 0.02  # tangent to the circle
+        near_first = s <= 10.0
+        if abs(s - 10.0) >= 1.0 - math.sin(math.pi / 4) + 0.01:  # a point of the circle is nearest
+            arc = p[0] if near_first else 10.0 + abs(p[1])
+            assert arc == pytest.approx(s, abs=0.02)
+    # Next to the vertex no point of the circle is nearest: the bisector, 0.41 m inside.
+    p, _ = mt.rounded_place(10.0)  # type: ignore[misc]
+    vertex = np.array([10.0, 0.0])
+    assert float(np.linalg.norm(p - vertex)) == pytest.approx(math.sqrt(2.0) - 1.0, abs=0.01)
+    # No corner model, no rounded place.
+    assert _matcher(mmap, radius_m=0.0).rounded_place(10.0) is None
