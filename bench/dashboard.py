@@ -110,6 +110,18 @@ COUNT_SCENE_WAITS = """(() => {
     };
   }, 20);
 })();"""
+# The page's main-thread tasks of 50 ms or more (the Long Tasks API), their start and length in
+# ms: while one runs, no message is applied and the panel's text cannot change.
+COUNT_LONG_TASKS = """(() => {
+  window.__longTasks = [];
+  try {
+    new PerformanceObserver(function (list) {
+      list.getEntries().forEach(function (e) {
+        window.__longTasks.push([e.startTime, e.duration]);
+      });
+    }).observe({type: 'longtask', buffered: true});
+  } catch (e) {}
+})();"""
 UPDATED = re.compile(r"\*?\*?(Walker \d+)\*?\*? — .*?· updated (\d\d):(\d\d):(\d\d)\.(\d)")
 
 
@@ -375,6 +387,7 @@ def run_bench(walkers: int, browsers: int, seconds: float, settle_s: float = 8.0
                     page = b.new_context(viewport={"width": 1600, "height": 900}).new_page()
                     page.add_init_script(COUNT_FRAMES)
                     page.add_init_script(COUNT_SCENE_WAITS)
+                    page.add_init_script(COUNT_LONG_TASKS)
                     _share_priority(_chromium_procs())  # (else, on a busy machine, logging in
                     # took minutes: the browsers at the default priority, the rest raised)
                     _login(page, base, user, world["names"][k])
@@ -392,6 +405,7 @@ def run_bench(walkers: int, browsers: int, seconds: float, settle_s: float = 8.0
                 frames0 = [int(page.evaluate("window.__frames")) for page in pages]
                 for page in pages:
                     page.evaluate("window.__sceneWaits.length = 0")
+                long0 = [float(page.evaluate("performance.now()")) for page in pages]
                 t0 = time.monotonic()
                 streamer = threading.Thread(target=stream, daemon=True)
                 streamer.start()
@@ -424,6 +438,8 @@ def run_bench(walkers: int, browsers: int, seconds: float, settle_s: float = 8.0
                           for page, f0 in zip(pages, frames0, strict=True)]  # fmt: skip
                 waits = [np.asarray(page.evaluate("window.__sceneWaits"), float) / 1000.0
                          for page in pages]  # fmt: skip
+                longs = [[d / 1000.0 for t, d in page.evaluate("window.__longTasks") if t >= t_0]
+                         for page, t_0 in zip(pages, long0, strict=True)]  # fmt: skip
                 stop_raw.set()
                 ticks = [r[0] for r in reads[0][:: max(1, len(world["names"][0::browsers]))]]
                 cpu = _cpu_s(proc.pid) - cpu0
@@ -451,6 +467,9 @@ def run_bench(walkers: int, browsers: int, seconds: float, settle_s: float = 8.0
                             "canvas_px_per_css_px": canvas_px[k],
                             "frames_per_s": round(frames[k] / wall, 1),
                             **_wait_stats(waits[k]),
+                            "long_tasks": len(longs[k]),
+                            "long_task_s": round(sum(longs[k]), 2),
+                            "long_task_max_s": round(max(longs[k], default=0.0), 3),
                             "gpu_cpu_ms_per_frame": round(1000.0 * bcpu[k].get("gpu-process", 0.0)
                                                           / max(frames[k], 1), 1)
                             if k < len(bcpu) else None})  # fmt: skip
@@ -542,6 +561,9 @@ def report_lines(r: dict[str, Any]) -> list[str]:
         if b.get("scene_wait_p50_s") is not None:
             cpu += (f"  scene queued {b['scene_wait_p50_s']:.2f}/{b['scene_wait_p95_s']:.2f}/"
                     f"{b['scene_wait_max_s']:.2f} s (p50/p95/max)")  # fmt: skip
+        if b.get("long_tasks") is not None:
+            cpu += (f"  main-thread tasks >= 50 ms: {b['long_tasks']}, {b['long_task_s']:.1f} s, "
+                    f"longest {b['long_task_max_s']:.2f} s")  # fmt: skip
         lines.append(f" {b['caregiver']:<10} {b['follows']:<11} {b['reads']:>6} {b['missing']:>8} "
                      f"{b['p50_lag_s']:>10.2f} {b['p95_lag_s']:>10.2f} {b['max_lag_s']:>10.2f}  "
                      f"{'holds' if _browser_ok(b) else 'FAILS':<13}{cpu}")  # fmt: skip
