@@ -127,24 +127,52 @@ class FusionSettings:
     "uncertain" than guided from a wrong place."""
     position: PositionFilterSettings = field(
         default_factory=lambda: PositionFilterSettings(
-            initial_position_std_m=0.1, position_noise_m2ps=0.05
+            initial_position_std_m=0.1,
+            position_noise_m2ps=0.01,
+            position_noise_m2pm=0.04,
+            bias_relative_noise_pm=0.1,
+            match_error_std_m=0.12,
+            match_error_correlation_m=8.0,
         )
     )
-    """Q_dd 0.05 m²/s: the prototype IMU's measured drift on the sim walks (metres per 100 s)
-    outgrows the position filter's own default of 0.01 m²/s. Still by time, not by the distance
-    walked (estimator/position.py has the distance terms, off here): on the tuning seeds 7000+
+    """The process noise mostly per metre walked (q_s 0.04 m²/m over a floor of q_t 0.01 m²/s),
+    a large learnt bias trusted less (``bias_relative_noise_pm`` 0.1 /m) and the correlated
+    part of a match's error a state of the filter (``match_error_std_m`` 0.12 m,
+    ``match_error_correlation_m`` 8 m; estimator/position.py's docstring). Before, Q_dd was
+    0.05 m²/s by time alone and every match white: a cane walker's std (0.6 m/s) grew by
+    0.083 m²/m, twice a typical walker's, and passed guidance's tolerances with the error
+    small (the suite's R2-t1 cane at its last turn at 2bec8a8: 0.65 m along the route, 0.19 m
+    off). Chosen on the tuning seeds 7000+ (bench/calibration.py --seeds tuning, the guidance
+    suite's 18 walks, guidance there judged by the std alone), at 7fed7f9, before -> now,
+    R1-R3 x 4: RMS error/std 0.51 -> 0.51, footfalls flagged 26.0 -> 17.1 % (within 0.5 m of
+    the truth 24.2 -> 15.0 %), over 0.5 m off unflagged 0.3 -> 0.4 % (worst 0.59 m either
+    way), mean error 0.154 -> 0.153 m, turns guided 50 -> 50 of 52, walks meeting every bar
+    11 -> 11 of 12, wrong instructions 0 -> 0; all 18 walks: RMS 0.69 -> 0.69, flagged 35.8 ->
+    27.2 %, unflagged over 0.5 m 0.7 -> 1.0 % (the turn-back walks 0.5 -> 3.3 %, worst 0.51 ->
+    0.72 m), turns 53 -> 54 of 58, walks 17 -> 17 of 18, wrong 0. Tried there at d44549c (the
+    commit before the corner placement): q_br 0.05 /m, the same guidance but R2-t1 cane 0.93 m
+    off unflagged as it runs off past its last matches (0.56 m with 0.1); that without the
+    state: RMS 0.59 against 0.54, the rest alike; q_t 0.02 m²/s with q_s 0.03 m²/m: 49 turns,
+    10 walks. At 44eacf1 (the 30 m track fit), q_t 0.02 with q_s 0.03 alone or with the state:
+    R3-t1 cane a wrong instruction, its foot IMU running off once the matches stop with the
+    learnt bias unflagged (RMS error/std 1.36 on that walk); q_t 0 with q_s 0.05: worst
+    unflagged 0.93 m.
+
+    The earlier, time-based figures: Q_dd 0.05 m²/s outgrew the position filter's own
+    default of 0.01 m²/s on the prototype IMU's measured drift; on the tuning seeds 7000+
     (suite_walks(seeds="tuning"), R1-R3 x 4 and the scenarios) q_s 0.06 m²/m, σ_ψ 0.08 rad,
     σ_k 0.04, bias 0.03 m/s and 3e-4 (m/s)²/m with no time terms had the fused error over the
-    std at RMS 1.00 (0.96 with this), 20 % of the footfalls flagged (23 %), 50/52 turns guided
-    (48/52), but 4.1 % of the footfalls over 0.5 m off unflagged (3.5 %) and one more wrong
-    message: the cane walker R3-t1 ends up to 7 m behind with the std under 0.5 m, the velocity bias
-    learnt up to 0.6 m/s (its own sigma 0.05) running the estimate off once the matches stop,
-    which time-based Q_dd flags within seconds. q_s is large because consecutive matches share
-    most of their 8 m window and the survey's placement error: R takes them as independent.
+    std at RMS 1.00 (0.96 with the time-based Q), 20 % of the footfalls flagged (23 %), 50/52
+    turns guided (48/52), but 4.1 % of the footfalls over 0.5 m off unflagged (3.5 %) and one
+    more wrong message: the cane walker R3-t1 ends up to 7 m behind with the std under 0.5 m,
+    the velocity bias learnt up to 0.6 m/s (its own sigma 0.05) running the estimate off once
+    the matches stop, which time-based Q_dd flagged within seconds and a bias trusted the less
+    the larger it is flags now.
 
     ``bias_relative_noise_pm`` (a large learnt bias trusted less, the position module's
-    docstring) is off here: chosen at 0.05 /m on the tuning seeds (bench/calibration.py, the
-    guidance suite's 18 walks, at 3f3db95; 0.02 and 0.1 beside it) it was safer and more
+    docstring) with the time-based Q, as measured then: chosen at 0.05 /m on the tuning
+    seeds (bench/calibration.py, the guidance suite's 18 walks, at 3f3db95; 0.02 and 0.1
+    beside it) it was safer and more
     accurate there (unflagged footfalls over 0.5 m off 0.9 -> 0.5 %, over 2 std 4.5 -> 0.9 %,
     mean error 0.59 -> 0.43 m, routes 0.203 -> 0.183 m, R3-t1 cane meeting every bar: 15 ->
     16 of 18 walks), at 26.7 -> 32.4 % of the footfalls within 0.5 m flagged; on the suite's
@@ -152,7 +180,7 @@ class FusionSettings:
     ``lodestone evaluate --suite sim`` 0.189/0.265/0.207 -> 0.186/0.238/0.203 m) but guidance
     lost 2 of 58 turns and 2 of 18 walks meeting every bar (R1-t3 and R3-t0, typical walkers:
     the bias's variance lifts the std over turn_std_m at their last turn, 0.44 -> 0.63 m
-    with 0.07 m along-route error), so it is not adopted. With the distance-based Q above
+    with 0.07 m along-route error), so it was not adopted then. With the distance-based Q above
     instead of the time one, 0.05 /m flags fewer (23 % within 0.5 m) but leaves 2.4 % of the
     footfalls over 0.5 m off unflagged. Bounding the bias (``bias_correlation_m`` 10 m,
     ``bias_std_mps`` 0.03) did worse still: R3-t1 11 m off at its end, 3 wrong instructions."""
@@ -604,6 +632,7 @@ class FusedEstimator:
         if self.filter is not None:
             a["filter_x"], a["filter_C"] = self.filter.x, self.filter.C
             a["filter_walked"] = self.filter.walked_m
+            a["filter_e"] = self.filter.e
         a["mts_t"] = np.array(self._mts_t, dtype=np.float64)
         a["mts_v"] = _stack(list(self._mts_v), (4, 3))
         a["mts_h"] = _stack(list(self._mts_h), (6,))
@@ -693,6 +722,8 @@ class FusedEstimator:
             obj.filter.C = z["filter_C"].copy()
             if "filter_walked" in z.files:  # (a snapshot from before: none walked since a fix)
                 obj.filter.walked_m = z["filter_walked"].copy()
+            if "filter_e" in z.files:  # (before the match error's state: none)
+                obj.filter.e = z["filter_e"].copy()
         obj._mts_t = deque(float(t) for t in z["mts_t"])
         obj._mts_v = deque(v.copy() for v in z["mts_v"])
         if "mts_h" in z.files:
@@ -1097,7 +1128,7 @@ class FusedEstimator:
         R = std * std * np.outer(tan, tan) + cross * cross * np.outer(nrm, nrm)
         if not np.any(tan):
             R = cross * cross * np.eye(2)
-        innov = z - self.filter.position_m
+        innov = z - self.filter.expected_match_m
         S_in = self.filter.innovation_covariance(R)
         if float(innov @ np.linalg.solve(S_in, innov)) > st.innovation_gate_sigma**2:
             if not self._gate_overruled(m):

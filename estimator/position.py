@@ -62,6 +62,23 @@ the larger it is: per step that moves,
     Q_bb += q_br |ḋ_b|² Δs
 
 (a relative instability per metre walked; a walker whose IMU needs no bias gets none of it).
+
+A map match's error is not white: consecutive matches share most of their window and the
+survey's placement of the same places (their along-route errors correlate 0.76 at 0.5 m apart,
+0.27 at 8 m), and a filter that takes each as independent shrinks its std with every match,
+which a large Q then has to make up for between them (the std growing with time: a slow
+walker's passes a turn's tolerance while its error is small). With ``match_error_std_m``
+σ_e > 0 the correlated part of the match error is a state of its own (a coloured measurement
+noise by state augmentation), per axis e_i, a first-order Gauss–Markov process in the distance
+walked: per step, ψ = exp(−Δs / L_e) (L_e: ``match_error_correlation_m``),
+
+    e ← ψ e,  Q_ee = σ_e² (1 − ψ²)
+
+(its prior N(0, σ_e² I) whatever was walked; standing still keeps it: the same place matches
+the same way), and a match measures z = d + e + v, H = [1 0 1]: v is the white rest of the
+match's covariance R, R − σ_e² I (``white_noise``). Each match then corrects d by what it adds
+to the last ones, and the std counts only that, so Q can be the IMU's own (per metre walked).
+The state order is d_x, ḋ_x^b, d_y, ḋ_y^b[, d_z, ḋ_z^b], then e_x, e_y[, e_z].
 """
 
 from __future__ import annotations
@@ -103,6 +120,11 @@ class PositionFilterSettings:
     """q_br: variance added to the velocity bias per metre walked in proportion to the bias
     learnt, q_br |ḋ_b|² Δs, 1/m: a large learnt bias is mostly a heading error's (ψ J v, which
     turns with the walk), not a constant of the IMU, so it is trusted less the larger it is."""
+    match_error_std_m: float = 0.0
+    """σ_e: the stationary 1-sigma per axis of the correlated part of a match's error, m, a
+    state of the filter (the module docstring); 0: none (every match's error white)."""
+    match_error_correlation_m: float = 0.0
+    """L_e: that part decays over this much walking, m (0: a constant, ψ = 1)."""
 
 
 class PositionFilter:
@@ -121,7 +143,13 @@ class PositionFilter:
         p0 = np.diag(
             [self.settings.initial_position_std_m**2, self.settings.initial_bias_std_mps**2]
         )
-        self.C = np.kron(np.eye(n), p0)
+        ne = n if self.settings.match_error_std_m > 0.0 else 0
+        self.C = np.zeros((2 * n + ne, 2 * n + ne))
+        self.C[: 2 * n, : 2 * n] = np.kron(np.eye(n), p0)
+        self.C[2 * n :, 2 * n :] = self.settings.match_error_std_m**2 * np.eye(ne)
+        self.e = np.zeros(ne)
+        """e: the correlated part of the map match's error (``match_error_std_m``; empty
+        without it), m."""
         self.walked_m = np.zeros(n)
         """w: the ZUPT displacement (Σ u Δt) since the last measurement update, m (the heading
         and scale error terms of Q grow with it)."""
@@ -135,10 +163,12 @@ class PositionFilter:
 
     @P.setter
     def P(self, blocks: FloatArray) -> None:  # noqa: N802
-        """Set the covariance to per-axis blocks (no coupling between the axes)."""
+        """Set the covariance to per-axis blocks (no coupling between the axes, nor with the
+        match error's state, which keeps its own block)."""
         b = np.asarray(blocks, dtype=np.float64)
         n = self.settings.axes
-        C = np.zeros((2 * n, 2 * n))
+        C = np.zeros_like(self.C)
+        C[2 * n :, 2 * n :] = self.C[2 * n :, 2 * n :]
         for i in range(n):
             C[2 * i : 2 * i + 2, 2 * i : 2 * i + 2] = b[i]
         self.C = C
@@ -146,6 +176,15 @@ class PositionFilter:
     @property
     def position_m(self) -> FloatArray:
         out: FloatArray = self.x[:, 0].copy()
+        return out
+
+    @property
+    def expected_match_m(self) -> FloatArray:
+        """H x⁻: where the filter expects a match to place the walker, d + e (d without the
+        match error's state), m."""
+        out: FloatArray = self.x[:, 0].copy()
+        if self.e.size:
+            out += self.e
         return out
 
     @property
@@ -177,6 +216,7 @@ class PositionFilter:
         phi, q_gm = _gauss_markov(st.bias_correlation_m, st.bias_std_mps, ds)
         q_gm += st.bias_relative_noise_pm * float(np.sum(self.x[:, 1] ** 2)) * ds
         A = np.array([[1.0, -dt_b], [0.0, phi]])  # Table 2: A (φ: the Gauss–Markov bias)
+        psi, q_e = _gauss_markov(st.match_error_correlation_m, st.match_error_std_m, ds)
         self.x[:, 0] = self.x[:, 0] - dt_b * self.x[:, 1] + step  # x⁻ = A x + B u
         self.x[:, 1] = phi * self.x[:, 1]
         q_d = st.position_noise_m2ps * dt_s + st.position_noise_m2pm * ds
@@ -187,8 +227,15 @@ class PositionFilter:
         idx = 2 * np.arange(n)
         Q[np.ix_(idx, idx)] += self._walked_covariance(w1) - self._walked_covariance(self.walked_m)
         self.walked_m = w1
-        F = np.kron(np.eye(n), A)
-        self.C = F @ self.C @ F.T + Q  # P⁻ = A P Aᵀ + Q
+        ne = self.e.size
+        self.e = psi * self.e  # the match error's Gauss–Markov state
+        F = np.eye(2 * n + ne)
+        F[: 2 * n, : 2 * n] = np.kron(np.eye(n), A)
+        F[2 * n :, 2 * n :] *= psi
+        Qf = np.zeros_like(F)
+        Qf[: 2 * n, : 2 * n] = Q
+        Qf[2 * n :, 2 * n :] = q_e * np.eye(ne)
+        self.C = F @ self.C @ F.T + Qf  # P⁻ = A P Aᵀ + Q
 
     def _walked_covariance(self, w: FloatArray) -> FloatArray:
         """V(w) = σ_ψ² (J w)(J w)ᵀ + σ_k² w wᵀ (axes, axes), m²: the heading and scale errors'
@@ -229,16 +276,19 @@ class PositionFilter:
             self.x, self.C = np.ascontiguousarray(self.x), np.ascontiguousarray(self.C)
         if not self.walked_m.flags.c_contiguous or self.walked_m.dtype != np.float64:
             self.walked_m = np.ascontiguousarray(self.walked_m, dtype=np.float64)
+        if not self.e.flags.c_contiguous or self.e.dtype != np.float64:
+            self.e = np.ascontiguousarray(self.e, dtype=np.float64)
         st = self.settings
         noise = np.array([st.position_noise_m2ps, st.position_noise_m2pm, st.bias_noise_m2ps3,
                           st.bias_noise_m2ps2pm, st.heading_error_std_rad**2,
                           st.scale_error_std**2, st.bias_correlation_m,
-                          st.bias_std_mps, st.bias_relative_noise_pm])  # fmt: skip
+                          st.bias_std_mps, st.bias_relative_noise_pm,
+                          st.match_error_correlation_m, st.match_error_std_m])  # fmt: skip
         cov = np.empty((t.shape[0], 3)) if cov_out is None else cov_out
         if cov.shape != (t.shape[0], 3) or cov.dtype != np.float64 or not cov.flags.c_contiguous:
             raise ValueError(f"cov_out must be a C-contiguous float64 ({t.shape[0]}, 3) array")
-        last = _predict_track(self.x, self.C, self.walked_m, t, tr, float(t0_s), tr0, rot, noise,
-                              pos, std, cov)  # fmt: skip
+        last = _predict_track(self.x, self.e, self.C, self.walked_m, t, tr, float(t0_s), tr0, rot,
+                              noise, pos, std, cov)  # fmt: skip
         return pos, std, last
 
     def update(self, position_m: FloatArray, std_m: float) -> FloatArray:
@@ -249,16 +299,38 @@ class PositionFilter:
         n = self.settings.axes
         return self.update_general(position_m, std_m * std_m * np.eye(n))
 
-    def innovation_covariance(self, R: FloatArray) -> FloatArray:
-        """S = H P⁻ Hᵀ + R (axes, axes) for a position measurement of covariance R."""
+    def _h(self) -> FloatArray:
+        """H (axes, state): Table 2's [1 0] per axis, and 1 on the match error's state."""
         n = self.settings.axes
-        idx = 2 * np.arange(n)
-        out: FloatArray = self.C[np.ix_(idx, idx)] + np.asarray(R, dtype=np.float64)
+        H = np.zeros((n, self.C.shape[0]))
+        H[np.arange(n), 2 * np.arange(n)] = 1.0
+        if self.e.size:
+            H[np.arange(n), 2 * n + np.arange(n)] = 1.0
+        return H
+
+    def white_noise(self, R: FloatArray) -> FloatArray:
+        """The white part v of a match of whole error covariance R (axes, axes), m²: R itself
+        without the match error's state, else R − σ_e² I, each eigenvalue kept at least a
+        tenth of R's (a match better than σ_e along a direction is still a measurement)."""
+        Rm = np.asarray(R, dtype=np.float64)
+        if not self.e.size:
+            return Rm
+        lam, V = np.linalg.eigh(0.5 * (Rm + Rm.T))
+        lam_w = np.maximum(lam - self.settings.match_error_std_m**2, 0.1 * lam)
+        out: FloatArray = (V * lam_w) @ V.T
+        return out
+
+    def innovation_covariance(self, R: FloatArray) -> FloatArray:
+        """S = H P⁻ Hᵀ + R_v (axes, axes) for a match of whole error covariance R (R_v: its
+        white part, :meth:`white_noise`); the innovation is z − :attr:`expected_match_m`."""
+        H = self._h()
+        out: FloatArray = H @ self.C @ H.T + self.white_noise(R)
         return out
 
     def update_general(self, position_m: FloatArray, R: FloatArray) -> FloatArray:
         """Measurement update with a matched position z (axes,) m of covariance R (axes, axes)
-        m² (Table 2's H = [1 0] on each axis); returns the innovation z − H x⁻ (axes,)."""
+        m² (Table 2's H = [1 0] on each axis; with the match error's state H = [1 0 1] and R
+        its white part, :meth:`white_noise`); returns the innovation z − H x⁻ (axes,)."""
         n = self.settings.axes
         Rm = np.asarray(R, dtype=np.float64)
         if Rm.shape != (n, n) or not np.all(np.isfinite(Rm)):
@@ -266,13 +338,15 @@ class PositionFilter:
         if np.any(np.linalg.eigvalsh(0.5 * (Rm + Rm.T)) <= 0.0):
             raise ValueError("R must be positive definite")
         z = np.asarray(position_m, dtype=np.float64)[:n]
-        y = z - self.x[:, 0]  # innovation z − H x⁻
-        H = np.zeros((n, 2 * n))
-        H[np.arange(n), 2 * np.arange(n)] = 1.0
+        y = z - self.expected_match_m  # innovation z − H x⁻
+        Rm = self.white_noise(Rm)
+        H = self._h()
         S = H @ self.C @ H.T + Rm  # H P⁻ Hᵀ + R
-        K = np.linalg.solve(S, H @ self.C).T  # K = P⁻ Hᵀ S⁻¹, (2 axes, axes)
-        self.x += (K @ y).reshape(n, 2)  # x = x⁻ + K y
-        IKH = np.eye(2 * n) - K @ H
+        K = np.linalg.solve(S, H @ self.C).T  # K = P⁻ Hᵀ S⁻¹, (state, axes)
+        dx = K @ y
+        self.x += dx[: 2 * n].reshape(n, 2)  # x = x⁻ + K y
+        self.e = self.e + dx[2 * n :]
+        IKH = np.eye(self.C.shape[0]) - K @ H
         self.C = IKH @ self.C @ IKH.T + K @ Rm @ K.T  # P = (I − K H) P⁻ (Joseph form)
         self.C = 0.5 * (self.C + self.C.T)  # keep it symmetric to rounding
         self.walked_m = np.zeros(n)  # Q's heading and scale terms restart at the fix
@@ -293,6 +367,7 @@ def _gauss_markov(length_m: float, std_mps: float, ds_m: float) -> tuple[float, 
 @jit
 def _predict_track(
     x: FloatArray,
+    e: FloatArray,
     C: FloatArray,
     walked: FloatArray,
     t_s: FloatArray,
@@ -305,12 +380,14 @@ def _predict_track(
     std_out: FloatArray,
     cov_out: FloatArray,
 ) -> int:
-    """:meth:`PositionFilter.predict_track`'s loop; x (axes, 2), C (2 axes)² and walked (axes,)
-    in place. ``noise``: q_t, q_s, q_bt, q_bs, σ_ψ², σ_k², L_b, σ_b, q_br (the module
-    docstring's Q)."""
+    """:meth:`PositionFilter.predict_track`'s loop; x (axes, 2), e (0 or axes,), C (2 axes +
+    e's)² and walked (axes,) in place. ``noise``: q_t, q_s, q_bt, q_bs, σ_ψ², σ_k², L_b, σ_b,
+    q_br, L_e, σ_e (the module docstring's Q)."""
     n = x.shape[0]
     q_t, q_s, q_bt, q_bs, v_psi, v_k = noise[0], noise[1], noise[2], noise[3], noise[4], noise[5]
-    l_b, s_b, q_br = noise[6], noise[7], noise[8]
+    l_b, s_b, q_br, l_e, s_e = noise[6], noise[7], noise[8], noise[9], noise[10]
+    ne = e.shape[0]
+    m = C.shape[0]
     prev = track0.copy()
     d = np.empty(n)
     step = np.empty(n)
@@ -332,6 +409,7 @@ def _predict_track(
             ds = math.sqrt(ss)  # distance walked in the step, m
             dt_b = dt if ds > 0.0 else 0.0  # the bias acts while the foot moves
             phi, q_gm = _gauss_markov(l_b, s_b, ds)
+            psi, q_e = _gauss_markov(l_e, s_e, ds)
             bb = 0.0
             for a in range(n):
                 bb += x[a, 1] * x[a, 1]
@@ -339,15 +417,24 @@ def _predict_track(
             for a in range(n):
                 x[a, 0] = x[a, 0] - dt_b * x[a, 1] + step[a]  # x⁻ = A x + B u (Table 2)
                 x[a, 1] = phi * x[a, 1]
-            # P⁻ = A P Aᵀ + Q per 2×2 block: A = [[1, −Δt], [0, φ]] on the rows, then the columns.
+            for a in range(ne):
+                e[a] = psi * e[a]  # the match error's Gauss–Markov state
+            # P⁻ = A P Aᵀ + Q per 2×2 block: A = [[1, −Δt], [0, φ]] on the rows, then the columns
+            # (and ψ on the match error's rows and columns).
             for i in range(0, 2 * n, 2):
-                for k in range(2 * n):
+                for k in range(m):
                     C[i, k] = C[i, k] - dt_b * C[i + 1, k]
                     C[i + 1, k] = phi * C[i + 1, k]
+            for i in range(2 * n, m):
+                for k in range(m):
+                    C[i, k] = psi * C[i, k]
             for k in range(0, 2 * n, 2):
-                for i in range(2 * n):
+                for i in range(m):
                     C[i, k] = C[i, k] - dt_b * C[i, k + 1]
                     C[i, k + 1] = phi * C[i, k + 1]
+            for k in range(2 * n, m):
+                for i in range(m):
+                    C[i, k] = psi * C[i, k]
             q_d = q_t * dt + q_s * ds
             q_b = q_bt * dt + q_bs * ds + q_gm
             for a in range(n):
@@ -369,6 +456,8 @@ def _predict_track(
             for a in range(n):
                 C[2 * a + 1, 2 * a + 1] += q_b
                 walked[a] = w1[a]
+            for a in range(ne):
+                C[2 * n + a, 2 * n + a] += q_e
             t_prev = t_s[j]
             for a in range(n):
                 prev[a] = track[j, a]

@@ -35,6 +35,7 @@ def _row_by_row(f: PositionFilter, t: np.ndarray, xy: np.ndarray, t0: float, xy0
 def test_predict_track_equals_predict_row_by_row(seed: int, n: int, coupled: bool,
                                                  repeat_t: bool) -> None:  # fmt: skip
     rng = np.random.default_rng(seed)
+    l_e = float(rng.choice([0.0, rng.uniform(0.2, 10.0)]))  # the match error's correlation, m
     s = PositionFilterSettings(position_noise_m2ps=float(rng.uniform(0, 0.1)),
                                bias_noise_m2ps3=float(rng.uniform(0, 1e-3)),
                                position_noise_m2pm=float(rng.uniform(0, 0.05)),
@@ -43,7 +44,9 @@ def test_predict_track_equals_predict_row_by_row(seed: int, n: int, coupled: boo
                                scale_error_std=float(rng.uniform(0, 0.1)),
                                bias_correlation_m=float(rng.choice([0.0, rng.uniform(0.2, 20)])),
                                bias_std_mps=float(rng.uniform(0, 0.1)),
-                               bias_relative_noise_pm=float(rng.uniform(0, 0.5)))  # fmt: skip
+                               bias_relative_noise_pm=float(rng.uniform(0, 0.5)),
+                               match_error_std_m=float(rng.choice([0.0, rng.uniform(0.05, 0.3)])),
+                               match_error_correlation_m=l_e)  # fmt: skip
     a, b = PositionFilter(s, rng.normal(size=2)), PositionFilter(s, rng.normal(size=2))
     b.x = a.x.copy()
     a.walked_m = rng.normal(size=2)  # walked since a fix before this track (Q's V(w) term)
@@ -71,6 +74,7 @@ def test_predict_track_equals_predict_row_by_row(seed: int, n: int, coupled: boo
     np.testing.assert_allclose(b.C, a.C, rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(b.x, a.x, rtol=0, atol=1e-12)
     np.testing.assert_allclose(b.walked_m, a.walked_m, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(b.e, a.e, rtol=0, atol=1e-12)
     assert last >= 0 and float(t[last]) == ref_t
     np.testing.assert_array_equal(xy[last], ref_xy)
 

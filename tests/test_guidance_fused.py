@@ -76,16 +76,17 @@ def _turn_summary(r: GuidanceRun) -> str:
 
 
 BARS_XFAIL = {
-    # Figures of `lodestone evaluate --suite guidance --json` at 2bec8a8. R1 meets every bar
-    # since the fused output carries its covariance (154957c) and guidance judges a turn by the
-    # 1-sigma along the route. No miss is said wrong; each is the estimate's state where a turn
-    # or the arrival falls due.
-    "R2": "fused: 23 of 24 turns guided within the bars, 3 of 4 walks meet every bar; the miss "
-    "is R2-t1 cane's last turn, dropped (std 0.65 m, flagged, over turn_std_m 0.5 m as it fell "
-    "due; along-route error 0.19 m)",
-    "R3": "fused: 12 of 12 turns guided within the bars, 3 of 4 walks meet every bar; R3-t1 "
-    "cane's arrival is not said (guidance in an uncertain spell at the destination; 58 % of "
-    "the walk's poses flagged)",
+    # Figures of `lodestone evaluate --suite guidance --json` with the position filter's Q per
+    # metre walked and the match error's state (FusionSettings.position). R1 meets every bar
+    # since the fused output carries its covariance (154957c), R2 since its std grows mostly
+    # with the distance walked, not the time (R2-t1 cane: its last turn dropped at 2bec8a8,
+    # 0.65 m std with 0.19 m off; at 7fed7f9 its last turn again, 53 % of its poses
+    # flagged, 23 % now; R3 was 10 of 12 turns and 2 of 4 walks there).
+    # No miss is said wrong; each is the estimate's state where a turn or the arrival falls due.
+    "R3": "fused: 11 of 12 turns guided within the bars, 3 of 4 walks meet every bar; R3-t1 "
+    "cane's last turn and arrival are not said: past the last matches the estimate runs off "
+    "(at d44549c 0.2 -> 1.6 m in its last 14 s, the std 0.44 -> 1.17 m, flagged) and guidance "
+    "says 'position uncertain' before the turn (27 % of the walk's poses flagged)",
 }
 
 

@@ -136,3 +136,44 @@ def test_a_large_learnt_bias_is_trusted_less() -> None:
         grown.append(f.P[0, 1, 1])
         assert f.P[0, 1, 1] == f.P[1, 1, 1]
     np.testing.assert_allclose(grown, [0.0, 0.05 * 0.1**2 * 0.5, 0.05 * 0.4**2 * 0.5], rtol=1e-12)
+
+
+def test_a_coloured_match_error_state_keeps_the_std_honest() -> None:
+    """``match_error_std_m`` σ_e, ``match_error_correlation_m`` L_e: matches every 0.5 m whose
+    error is mostly a Gauss–Markov process in the distance walked (as consecutive map matches'
+    are) over a random walk per metre. Taken as white (R their whole variance) the filter's
+    std is well under its error (it averages an error that does not average out); with the
+    state, the error over the std is 1 (Monte Carlo, 200 walks of 20 m, both axes)."""
+    sig_e, l_e, sig_v, q_s, step_m = 0.15, 4.0, 0.05, 0.01, 0.5
+    base = replace(DISTANCE_ONLY, position_noise_m2pm=q_s, initial_bias_std_mps=1e-6)
+    with_state = replace(base, match_error_std_m=sig_e, match_error_correlation_m=l_e)
+    rng = np.random.default_rng(7)
+    psi = math.exp(-step_m / l_e)
+    z2: dict[str, list[float]] = {"white": [], "state": []}
+    R = (sig_e**2 + sig_v**2) * np.eye(2)
+    for _ in range(200):
+        truth = np.zeros(2)
+        e = rng.normal(scale=sig_e, size=2)
+        fw, fs = PositionFilter(base, truth.copy()), PositionFilter(with_state, truth.copy())
+        for _ in range(40):
+            truth = truth + [step_m, 0.0]
+            u = np.array([step_m, 0.0]) + rng.normal(scale=math.sqrt(q_s * step_m), size=2)
+            e = psi * e + rng.normal(scale=sig_e * math.sqrt(1.0 - psi**2), size=2)
+            z = truth + e + rng.normal(scale=sig_v, size=2)
+            for f in (fw, fs):
+                f.predict(u, 1.0)  # 0.5 m in 1 s: Δs = |u| Δt
+                f.update_general(z, R)
+        for key, f in (("white", fw), ("state", fs)):
+            err = f.position_m - truth
+            z2[key] += list(err**2 / np.diag(f.C)[[0, 2]])
+    nees = {k: float(np.mean(v)) for k, v in z2.items()}
+    assert 0.8 < nees["state"] < 1.25, nees  # honest (the mean of 400 χ²₁ has sigma 0.07)
+    assert nees["white"] > 2.0, nees  # overconfident without the state
+    # Standing still keeps the state (the same place matches the same way).
+    f = PositionFilter(with_state, np.zeros(2))
+    f.update_general(np.array([0.1, 0.0]), R)
+    e0, c0 = f.e.copy(), f.C.copy()
+    for _ in range(100):
+        f.predict(np.zeros(2), 0.01)
+    np.testing.assert_array_equal(f.e, e0)
+    np.testing.assert_array_equal(f.C, c0)
