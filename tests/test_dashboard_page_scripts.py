@@ -28,19 +28,15 @@ def _page(browser: Any, head: str) -> Any:
     return page
 
 
-ASK_CONTEXT = """() => {
-    const gl = document.createElement('canvas').getContext('webgl2',
-        {antialias: true, preserveDrawingBuffer: true, stencil: true});
-    const a = gl.getContextAttributes();
-    return [window.__lodestoneSoftwareWebgl, a.antialias, a.preserveDrawingBuffer, a.stencil];
-}"""
-
-
 def test_software_webgl_canvas_has_no_msaa_and_keeps_the_other_settings(browser: Any) -> None:
-    # SwiftShader is software: no MSAA, no drawing buffer kept; the caller's other setting kept
-    assert _page(browser, SOFTWARE_WEBGL_SCRIPT).evaluate(ASK_CONTEXT) == [True, False, False, True]
-    kept = software_webgl_script(preserve_drawing_buffer=True)
-    assert _page(browser, kept).evaluate(ASK_CONTEXT) == [True, False, True, True]
+    page = _page(browser, SOFTWARE_WEBGL_SCRIPT)
+    got = page.evaluate("""() => {
+        const gl = document.createElement('canvas').getContext('webgl2',
+            {antialias: true, preserveDrawingBuffer: true});
+        const a = gl.getContextAttributes();
+        return [window.__lodestoneSoftwareWebgl, a.antialias, a.preserveDrawingBuffer];
+    }""")
+    assert got == [True, False, True]  # SwiftShader is software; the caller's other setting kept
 
 
 FAKE_VISER = """(state) => {

@@ -3,8 +3,7 @@
 a frame took 130-340 ms of CPU and the panel's text waited for it (bench/dashboard.py).
 
 - ``SOFTWARE_WEBGL_SCRIPT``: on a software renderer the canvas is made without multisampling
-  (MSAA), which SwiftShader resolves on the CPU at every frame, and without viser's preserved
-  drawing buffer (``SOFTWARE_PRESERVE_DRAWING_BUFFER``) (a frame cap is there but off,
+  (MSAA), which SwiftShader resolves on the CPU at every frame (a frame cap is there but off,
   ``SOFTWARE_MAX_FRAMES_PER_S``); a real GPU keeps viser's antialiased canvas, so a wall
   screen with one looks as before.
 - ``GUI_FIRST_SCRIPT``: viser's page applies its queued messages at the next WebGL frame (at
@@ -29,12 +28,6 @@ draws frames back to back and takes all the CPU it is given. Off: in bench/dashb
 browsers a cap of 2 left the pages at 0.1 WebGL frames/s and the marker's scene messages
 queued 6-30 s (cause not found; one browser alone kept to the cap)."""
 
-SOFTWARE_PRESERVE_DRAWING_BUFFER = False
-"""Whether a software renderer's canvas keeps its drawing buffer between frames (viser asks for
-it; its captures render and copy in one task and do not need it). Off: in bench/dashboard.py's
-5 browsers, one pair of runs on a loaded machine, the pages' longest main-thread task went from
-0.36-3.18 s to 0.19-2.11 s and the text's p95 lag from 0.99-1.54 s to 0.87-1.07 s."""
-
 SOFTWARE_START_UNCAPPED_S = 15.0
 """Seconds after the page loads before the cap applies (viser builds the scene meanwhile)."""
 
@@ -42,15 +35,12 @@ SOFTWARE_START_UNCAPPED_S = 15.0
 def software_webgl_script(
     start_uncapped_s: float = SOFTWARE_START_UNCAPPED_S,
     max_frames_per_s: float | None = SOFTWARE_MAX_FRAMES_PER_S,
-    preserve_drawing_buffer: bool = SOFTWARE_PRESERVE_DRAWING_BUFFER,
 ) -> str:
     """``SOFTWARE_WEBGL_SCRIPT`` with another start (tests: 0) or cap (None: no cap)."""
     min_frame_ms = round(1000.0 / max_frames_per_s) if max_frames_per_s else 0
     start_ms = round(1000.0 * start_uncapped_s)
-    return (
-        _SOFTWARE_WEBGL.replace("@MIN_FRAME_MS@", str(min_frame_ms))
-        .replace("@START_UNCAPPED_MS@", str(start_ms))
-        .replace("@PRESERVE@", "true" if preserve_drawing_buffer else "false")
+    return _SOFTWARE_WEBGL.replace("@MIN_FRAME_MS@", str(min_frame_ms)).replace(
+        "@START_UNCAPPED_MS@", str(start_ms)
     )
 
 
@@ -74,8 +64,7 @@ _SOFTWARE_WEBGL = """<script>
   }
   HTMLCanvasElement.prototype.getContext = function (type, attrs) {
     if ((type === 'webgl2' || type === 'webgl') && isSoftware())
-      attrs = Object.assign({}, attrs || {},
-                            {antialias: false, preserveDrawingBuffer: @PRESERVE@});
+      attrs = Object.assign({}, attrs || {}, {antialias: false});
     return native.call(this, type, attrs);
   };
   if (!isSoftware() || @MIN_FRAME_MS@ <= 0) return;
