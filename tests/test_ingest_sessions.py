@@ -177,7 +177,8 @@ async def _reply(ws: Any) -> dict[str, Any]:
 
 def test_rate_limits_refuse_store_nothing_refused_and_keep_the_connection(server: Server) -> None:
     world = make_world(server.database_url, ("dev",))
-    samples, _ = walk(20.0)
+    samples, _ = walk(26.0)
+    n_batches = 10
 
     async def go() -> tuple[int, list[dict[str, Any]]]:
         from websockets.asyncio.client import connect
@@ -196,11 +197,14 @@ def test_rate_limits_refuse_store_nothing_refused_and_keep_the_connection(server
             )
             welcome = json.loads(await ws.recv())
             assert welcome["limits"]["max_samples_per_s"] == 1000
-            # 6 batches of 500 samples at once: the sample bucket (burst 2000) takes 4.
-            for seq in range(6):
+            # 10 batches of 500 samples at once: the sample bucket (burst 2000) takes 4, and
+            # refills 1000 samples/s while they arrive (see the bound below).
+            t0 = time.monotonic()
+            for seq in range(n_batches):
                 b = P.Batch(seq, samples.slice(500 * seq, 500 * (seq + 1)))
                 await ws.send(P.encode_batch_binary(b, float64=True))
-            replies = [await _reply(ws) for _ in range(6)]
+            replies = [await _reply(ws) for _ in range(n_batches)]
+            burst_s.append(time.monotonic() - t0)
             # Then a flood: the message bucket (20/s, burst 40) refuses what is over it before
             # anything else is looked at (cheap messages, each refused for its type otherwise).
             for _ in range(60):
@@ -211,12 +215,23 @@ def test_rate_limits_refuse_store_nothing_refused_and_keep_the_connection(server
             replies.append(await _reply(ws))
             return int(welcome["session_id"]), replies
 
+    burst_s: list[float] = []
     sid, replies = run(go())
-    batch_replies, ping_replies, last = replies[:6], replies[6:66], replies[66]
-    assert [r["type"] for r in batch_replies] == ["ack"] * 4 + ["error"] * 2
-    for r, seq in zip(batch_replies[4:], (4, 5), strict=True):
-        assert (r["code"], r["field"], r["seq"]) == ("rate_limited", "t_s", seq)
-        assert r["retry_after_s"] > 0 and "1000 samples/s" in r["msg"]
+    nb = n_batches
+    batch_replies, ping_replies, last = replies[:nb], replies[nb : nb + 60], replies[nb + 60]
+    types = [r["type"] for r in batch_replies]
+    # The burst's 4 are taken; after them the bucket has refilled at most 1000 samples/s over
+    # the time from the first send to the last reply (a slow machine takes more than 0.5 s to
+    # send and answer them, and may then take a fifth), so at most that many more 500-sample
+    # batches; the rest are refused.
+    acked = [i for i, t in enumerate(types) if t == "ack"]
+    assert types[:4] == ["ack"] * 4 and set(types) <= {"ack", "error"}, types
+    assert len(acked) <= 4 + math.ceil(burst_s[0] * 1000 / 500), (types, burst_s)
+    assert "error" in types, (types, burst_s)
+    for seq, r in enumerate(batch_replies):
+        if r["type"] == "error":
+            assert (r["code"], r["field"], r["seq"]) == ("rate_limited", "t_s", seq)
+            assert r["retry_after_s"] > 0 and "1000 samples/s" in r["msg"]
     codes = [(r["type"], r["code"], r["field"]) for r in ping_replies]
     assert set(codes) == {("error", "unknown_type", "type"), ("error", "rate_limited", "message")}
     assert codes[0] == ("error", "unknown_type", "type")
@@ -225,7 +240,7 @@ def test_rate_limits_refuse_store_nothing_refused_and_keep_the_connection(server
     assert all(r["retry_after_s"] > 0 and "20 messages/s" in r["msg"] for r in limited)
     assert last["type"] == "pong", last
     chunks, _ = stored(server.database_url, sid)
-    assert [c[0] for c in chunks] == [0, 1, 2, 3]  # nothing refused was stored
+    assert [c[0] for c in chunks] == acked  # nothing refused was stored
 
 
 def test_the_client_honours_rate_limits_and_stores_everything_once(
