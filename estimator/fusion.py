@@ -1224,12 +1224,17 @@ class FusedEstimator:
     def _body_from_match(self, m: Match, d: float) -> FloatArray:
         """The body's place implied by a match of the MTS's made at IMU arc d: ``mts_ahead_m``
         behind it (on the matcher's rounded corner there, ``corner_place``)."""
+        return self._body_and_tangent(m, d)[0]
+
+    def _body_and_tangent(self, m: Match, d: float) -> tuple[FloatArray, FloatArray]:
+        """:meth:`_body_from_match`'s place and the unit tangent (along the map) there: the
+        rounded corner's (:meth:`_rounded_body`), else the map's at the match."""
         rounded = self._rounded_body(m, d)
         if rounded is not None:
-            return rounded[0]
-        t = self._map_tangent(m.index) * m.direction
-        out: FloatArray = m.xy_m - self.settings.mts_ahead_m * t
-        return out
+            return rounded
+        t = self._map_tangent(m.index)
+        body: FloatArray = m.xy_m - self.settings.mts_ahead_m * m.direction * t
+        return body, t
 
     def _rounded_body(self, m: Match, d: float) -> tuple[FloatArray, FloatArray] | None:
         """The body's point and unit tangent (along the map) on the corner the matcher rounds
@@ -1250,10 +1255,10 @@ class FusedEstimator:
         """The foot's position implied by a match made at IMU arc d: the body's place, then the
         foot at the IMU's offset from the body (its progress since d, and ``foot_lateral_m`` to
         the right of the walking direction)."""
-        rounded = self._rounded_body(m, d)
-        t = (self._map_tangent(m.index) if rounded is None else rounded[1]) * m.direction
+        body, tangent = self._body_and_tangent(m, d)  # the corner test once a match
+        t = tangent * m.direction
         right = np.array([t[1], -t[0]])
-        out: FloatArray = (self._body_from_match(m, d) + self._foot_minus_body(d)
+        out: FloatArray = (body + self._foot_minus_body(d)
                            + self.settings.foot_lateral_m * right)  # fmt: skip
         return out
 
