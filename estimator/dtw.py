@@ -247,6 +247,29 @@ def _check_weights(weights: FloatArray | None, k: int) -> FloatArray | None:
     return w
 
 
+def _prepared(
+    query: FloatArray,
+    reference: FloatArray,
+    weights: FloatArray | None,
+    window: tuple[int, int] | None,
+) -> tuple[FloatArray, FloatArray, int, int]:
+    """The subsequence searches' inputs checked and pre-weighted (√w_k): the query x (N, K),
+    the reference's window y = reference[lo:hi] (M, K), and lo, hi (clipped to the reference)."""
+    q = np.asarray(query, dtype=np.float64)
+    r = np.asarray(reference, dtype=np.float64)
+    k = q.shape[1] if q.ndim == 2 else 1
+    if (r.shape[1] if r.ndim == 2 else 1) != k:
+        raise ValueError(f"query and reference need the same channels, got {q.shape}, {r.shape}")
+    w = _check_weights(weights, k)
+    M = r.shape[0]
+    lo, hi = (0, M) if window is None else (max(0, int(window[0])), min(M, int(window[1])))
+    if q.shape[0] < 1:
+        raise ValueError("query is empty")
+    if hi <= lo:
+        raise ValueError(f"window [{lo}, {hi}) of a reference of {M} samples is empty")
+    return _weighted(q, w, "query"), _weighted(r[lo:hi], w, "reference"), lo, hi
+
+
 def subsequence_dtw(
     query: FloatArray,
     reference: FloatArray,
@@ -262,20 +285,7 @@ def subsequence_dtw(
     the neighbourhood of b* left out of ``cost_outside``; ``max_cost`` abandons early (the
     result then has cost inf and start = end = −1).
     """
-    q = np.asarray(query, dtype=np.float64)
-    r = np.asarray(reference, dtype=np.float64)
-    k = q.shape[1] if q.ndim == 2 else 1
-    if (r.shape[1] if r.ndim == 2 else 1) != k:
-        raise ValueError(f"query and reference need the same channels, got {q.shape}, {r.shape}")
-    w = _check_weights(weights, k)
-    M = r.shape[0]
-    lo, hi = (0, M) if window is None else (max(0, int(window[0])), min(M, int(window[1])))
-    if q.shape[0] < 1:
-        raise ValueError("query is empty")
-    if hi <= lo:
-        raise ValueError(f"window [{lo}, {hi}) of a reference of {M} samples is empty")
-    x = _weighted(q, w, "query")
-    y = _weighted(r[lo:hi], w, "reference")
+    x, y, lo, hi = _prepared(query, reference, weights, window)
     profile = np.empty(hi - lo)
     cost, a, b = _sdtw_kernel(x, y, float(max_cost), profile)
     n = x.shape[0]
@@ -369,22 +379,9 @@ def banded_subsequence_dtw(
     Same result type as :func:`subsequence_dtw` (``profile`` D(N, b) over the window's ends).
     Vectorised over the starts: O(N · M · (2 band + 1)) time, O(M · band) memory.
     """
-    q = np.asarray(query, dtype=np.float64)
-    r = np.asarray(reference, dtype=np.float64)
-    k = q.shape[1] if q.ndim == 2 else 1
-    if (r.shape[1] if r.ndim == 2 else 1) != k:
-        raise ValueError(f"query and reference need the same channels, got {q.shape}, {r.shape}")
     if band < 0:
         raise ValueError(f"band must not be negative, got {band}")
-    w = _check_weights(weights, k)
-    M_all = r.shape[0]
-    lo, hi = (0, M_all) if window is None else (max(0, int(window[0])), min(M_all, int(window[1])))
-    if q.shape[0] < 1:
-        raise ValueError("query is empty")
-    if hi <= lo:
-        raise ValueError(f"window [{lo}, {hi}) of a reference of {M_all} samples is empty")
-    x = _weighted(q, w, "query")
-    y = _weighted(r[lo:hi], w, "reference")
+    x, y, lo, hi = _prepared(query, reference, weights, window)
     N, M, J = x.shape[0], y.shape[0], 2 * band + 1
     inf = math.inf
     # Row n's costs in a padded row: index a + n + j (j = 0 … 2 band) is m = a + n + j − band.
