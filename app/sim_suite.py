@@ -38,6 +38,7 @@ from estimator.fusion import FusedEstimator, FusionSettings
 from estimator.magmap import MagneticMap
 from estimator.mts_calibration import MtsCalibration, calibrate_mts
 from estimator.sim.building import Building, demo_building, route_path
+from estimator.sim.gait import PROFILES, WalkerProfile
 from estimator.sim.sensors import SUITES
 from estimator.sim.walk import (
     SimulatedWalk,
@@ -201,13 +202,43 @@ def trial_seed(route: str, trial: int) -> int:
     return 1000 + 100 * ROUTES.index(route) + trial
 
 
+def walker_profile(name: str, overrides: dict[str, Any] | None = None) -> WalkerProfile:
+    """The named walker profile with ``overrides`` (profile field → value) applied."""
+    return replace(PROFILES[name], **(overrides or {}))
+
+
+def parse_walker_overrides(items: list[str]) -> dict[str, Any]:
+    """``FIELD=VALUE`` strings (``rolling_foot=true``, ``toe_lever_m=-0.06,0,0.04``) as
+    WalkerProfile overrides, each value of its field's type."""
+    defaults = WalkerProfile()
+    out: dict[str, Any] = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        if not sep or not hasattr(defaults, name) or name == "name":
+            raise ValueError(f"--walker {item!r}: expected FIELD=VALUE with a WalkerProfile field")
+        cur = getattr(defaults, name)
+        if isinstance(cur, bool):
+            if text.lower() not in ("true", "false", "1", "0"):
+                raise ValueError(f"--walker {item!r}: expected true or false")
+            out[name] = text.lower() in ("true", "1")
+        elif isinstance(cur, tuple):
+            out[name] = tuple(float(x) for x in text.split(","))
+        elif isinstance(cur, (int, float)):
+            out[name] = type(cur)(float(text))
+        else:
+            raise ValueError(f"--walker {item!r}: {name} cannot be set from the command line")
+    return out
+
+
 def run_suite(
     settings: FusionSettings | None = None,
     routes: tuple[str, ...] = ROUTES,
     trials: int = 4,
     ablation: bool = True,
+    walker: dict[str, Any] | None = None,
 ) -> tuple[list[SimRun], list[tuple[str, list[float]]]]:
-    """All routes × trials with the defaults; the ablation's per-route mean errors."""
+    """All routes × trials with the defaults; the ablation's per-route mean errors. ``walker``:
+    overrides of every trial's walker profile (e.g. ``{"rolling_foot": True}``)."""
     st = settings or FusionSettings()
     b = demo_building()
     runs: list[SimRun] = []
@@ -218,7 +249,8 @@ def run_suite(
     for route in routes:
         ri = ROUTES.index(route)
         mmap = route_map(b, route, 100 + ri, st)
-        walks = [simulate_walk(b, route, TRIAL_PROFILES[k % len(TRIAL_PROFILES)],
+        walks = [simulate_walk(b, route,
+                               walker_profile(TRIAL_PROFILES[k % len(TRIAL_PROFILES)], walker),
                                trial_seed(route, k), SENSORS) for k in range(trials)]  # fmt: skip
         route_runs = [evaluate_walk(w, mmap, st, k) for k, w in enumerate(walks)]
         runs.extend(route_runs)
@@ -304,7 +336,8 @@ def run_sim_command(args: Any) -> int:
     """``lodestone evaluate --suite sim [--json] [--no-ablation] [--write-docs MD]``."""
     import json
 
-    runs, table = run_suite(ablation=not args.no_ablation)
+    walker = parse_walker_overrides(getattr(args, "walker", None) or [])
+    runs, table = run_suite(ablation=not args.no_ablation, walker=walker)
     if args.json:
         out: dict[str, Any] = {"suite": "sim", "runs": [r.as_json() for r in runs],
                                "routes": route_summary(runs)}  # fmt: skip

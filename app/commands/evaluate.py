@@ -34,6 +34,11 @@ def register(sub: Any) -> None:
     p.add_argument("--no-ablation", action="store_true", help="skip the ablation table")
     p.add_argument("--write-docs", type=Path, metavar="MD", help="also write the tables to MD")
     p.add_argument(
+        "--walker", action="append", default=[], metavar="FIELD=VALUE",
+        help="sim suite: override a field of every trial's walker profile "
+        "(estimator/sim/gait.py WalkerProfile), e.g. --walker rolling_foot=true",
+    )  # fmt: skip
+    p.add_argument(
         "--suite", choices=("imu", "kok", "sim", "guidance", "mts-attitude"), default="imu",
         help="imu (default): the foot-IMU recordings; kok: magnetic map matching on Kok et al.'s "
         "walks, against the plain subsequence-DTW anchor; sim: full fusion (IMU + MTS + map) on "

@@ -58,6 +58,10 @@ def register(sub: Any) -> None:
     r = s.add_parser("realism", help="simulated vs real statistics, written to docs/simulator.md")
     r.add_argument("--seeds", type=int, default=4, help="simulated trials per route")
     r.add_argument("--no-write", action="store_true", help="print only")
+    r.add_argument(
+        "--walker", action="append", default=[], metavar="FIELD=VALUE",
+        help="override a field of the simulated walker profile, e.g. --walker rolling_foot=true",
+    )  # fmt: skip
     r.add_argument("--docs", type=Path, default=DOCS)
     r.set_defaults(func=run_realism)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
@@ -204,16 +208,22 @@ def _fmt(v: float, spec: str = "{:.3f}") -> str:
 
 
 def run_realism(args: argparse.Namespace) -> int:
+    from app.sim_suite import parse_walker_overrides, walker_profile
+
     b = _building("demo")
     lines: list[str] = []
     ok_all = True
+    walker = parse_walker_overrides(getattr(args, "walker", None) or [])
+    typical = walker_profile("typical", walker)
+    if walker:
+        lines.append(f"Walker profile overrides: {walker}")
 
     # Foot IMU: the real recordings against typical walks with the 3DM-GX5-25 profile.
     real = [(r.name, r.load()) for r in FOOT_IMU_RECORDINGS if r.available()]
     for r in FOOT_IMU_RECORDINGS:
         if not r.available():
             print(f"SKIPPED {r.name}: not found at {r.path()} ({r.repository})", file=sys.stderr)
-    sims = [simulate_walk(b, route, "typical", seed, "gx5")
+    sims = [simulate_walk(b, route, typical, seed, "gx5")
             for route in ROUTES for seed in range(1, args.seeds + 1)]  # fmt: skip
     real_stats = [gait_statistics(rec.samples) for _, rec in real]
     sim_stats = [gait_statistics(w.samples) for w in sims]
@@ -239,7 +249,7 @@ def run_realism(args: argparse.Namespace) -> int:
     # IMU-only final error, % of distance: SensorConnect (3DM-GX5-25) vs simulated GX5 walks,
     # on the thesis routes and on walks shaped like the real ones (out and back).
     sc_recs = [rec for name, rec in real if name.startswith("SensorConnect")]
-    obs = [simulate_walk(b, route, "typical", seed, "gx5", with_mts=False)
+    obs = [simulate_walk(b, route, typical, seed, "gx5", with_mts=False)
            for route in OUT_AND_BACK for seed in range(1, args.seeds + 1)]  # fmt: skip
     groups = (
         ("SensorConnect (real)", sc_recs),
@@ -271,7 +281,7 @@ def run_realism(args: argparse.Namespace) -> int:
         lines.append(f"    {name:22s} {statistics.median(d['path_scale'] for d in ds):6.3f} "
                      f"{statistics.median(d['heading_deg'] for d in ds):8.2f} "
                      f"{statistics.median(d['extra_stances'] for d in ds):16.1f}")  # fmt: skip
-    proto = [evaluate_recording(walk_recording(simulate_walk(b, "R1", "typical", s, "prototype"),
+    proto = [evaluate_recording(walk_recording(simulate_walk(b, "R1", typical, s, "prototype"),
                                                f"proto_{s}")) for s in range(1, 5)]  # fmt: skip
     pm = [r.final_error_m for r in proto if r.final_error_m is not None]
     thesis = math.hypot(*THESIS_TABLE5_IMU_M)

@@ -94,6 +94,29 @@ class WalkerProfile:
     whose surface slopes down to the toes by about 30° (the shared logs' sensors sit 28–37°
     from level at rest), so its x axis points forward and down."""
 
+    rolling_foot: bool = False
+    """The foot rolls over its toes and heel (ours; off by default while its figures are judged):
+    heel-off begins ``heel_off_fraction`` of a stride before the foot's translation does, and the
+    pitch then grows slowly (the toe-down lobe's onset, τ^2.2, over the longer window, its peak,
+    the toe-off, at the same share of the translation) while the foot turns about the
+    metatarsal heads; the
+    toe-up lobe of the heel strike turns it about the heel. The sensor sits ``toe_lever_m`` from
+    the toe's pivot, so in the last part of stance, as on a real foot, it rotates (1.5–2.5 rad/s
+    where a stance test lets go on the shared logs) and moves (ω × r, ~0.1 m/s). Off: the
+    sensor's path and attitude are drawn independently and the foot is still until it lifts."""
+    heel_off_fraction: float = 0.08
+    """Heel-off to the start of the swing's translation, as a share of the stride (taken from
+    the start of the move, the flat foot keeping its length): heel rise to toe-off is then
+    ~28 % of the stride (gait studies: ~30 % → 60 % of the cycle, terminal stance and
+    pre-swing), the flat foot ~24 % (the shared logs' still share, ``lodestone sim realism``)."""
+    toe_lever_m: tuple[float, float, float] = (-0.06, 0.0, 0.04)
+    """The sensor from the point the foot rolls about at heel-off (the metatarsal heads), foot
+    frame (x forward, z up), m: an instep sensor 6 cm behind and 4 cm above them (7.2 cm; the
+    lever-arm fit of ``zupt.lever_arm`` finds 6–8 cm on the shared logs)."""
+    heel_to_toe_m: float = 0.18
+    """Heel contact to the metatarsal heads along the foot (~0.7 of a 0.26 m foot), m: the
+    sensor sits ``toe_lever_m`` + (this, 0, 0) from the heel, the pivot of the heel strike."""
+
     def stride_length_m(self, speed_mps: FloatArray | float) -> FloatArray:
         return np.asarray(self.stride_coef * np.power(speed_mps, 0.6), dtype=np.float64)
 
@@ -183,6 +206,7 @@ class GaitPlan:
     twist_rad: FloatArray  # (K,)
     impact_m: FloatArray  # (K,)
     mount_q: FloatArray  # (4,) sensor-to-foot
+    heel_off_s: FloatArray  # (K,) roll before each move (0 without ``rolling_foot``)
     duration_s: float
     body_t_s: FloatArray  # knots of the body's arc length over time
     body_s_m: FloatArray
@@ -278,7 +302,9 @@ def _beta_step(tau: FloatArray, a: float, b: float) -> tuple[FloatArray, FloatAr
     return f, d1, d2
 
 
-def _bump(tau: FloatArray, p: float, r: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+def _bump(
+    tau: FloatArray, p: float, r: float | FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray]:
     """τ^p (1−τ)^r scaled to a peak of 1, and its first two derivatives (p, r ≥ 2)."""
     peak_at = p / (p + r)
     k = 1.0 / (peak_at**p * (1 - peak_at) ** r)
@@ -301,6 +327,55 @@ def _impact(u: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
     d1 = -8.0 * u * v**3
     d2 = -8.0 * v**3 + 48.0 * u * u * v**2
     return f, np.where(inside, d1, 0.0), np.where(inside, d2, 0.0)
+
+
+def _lever_motion(
+    toe_lever_m: FloatArray,
+    heel_to_toe_m: float,
+    toe_down: tuple[FloatArray, FloatArray, FloatArray],
+    toe_up: tuple[FloatArray, FloatArray, FloatArray],
+    yaw: tuple[FloatArray, FloatArray, FloatArray],
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Where the foot's roll puts the sensor, and its two time derivatives, (N, 3) each (floor
+    frame, m, m/s, m/s²): Rz(ψ) [(Ry(θ₊) − I) r_toe + (Ry(−θ₋) − I) r_heel], θ₊ the toe-down
+    pitch (turning about the metatarsal heads), θ₋ the toe-up pitch (about the heel), r the
+    sensor from each pivot (foot frame), each angle given with its first two derivatives."""
+    out_p = np.zeros((toe_down[0].shape[0], 3))
+    out_v = np.zeros_like(out_p)
+    out_a = np.zeros_like(out_p)
+    heel_lever = toe_lever_m + np.array([heel_to_toe_m, 0.0, 0.0])
+    for (th, th1, th2), sign, r in ((toe_down, 1.0, toe_lever_m), (toe_up, -1.0, heel_lever)):
+        ang, w, al = sign * th, sign * th1, sign * th2
+        c, s = np.cos(ang), np.sin(ang)
+        # (Ry(θ) − I) r and its θ-derivatives; Ry(θ) r = (c rx + s rz, ry, −s rx + c rz).
+        u = np.column_stack(
+            [r[0] * (c - 1) + r[2] * s, np.zeros_like(c), -r[0] * s + r[2] * (c - 1)]
+        )
+        du = np.column_stack([-r[0] * s + r[2] * c, np.zeros_like(c), -r[0] * c - r[2] * s])
+        ddu = np.column_stack([-r[0] * c - r[2] * s, np.zeros_like(c), r[0] * s - r[2] * c])
+        out_p += u
+        out_v += du * w[:, None]
+        out_a += ddu * (w * w)[:, None] + du * al[:, None]
+    # Turned by Rz(ψ): d/dt Rz v = Rz (ψ̇ J v + v̇), J = [e_z]×; the second derivative likewise.
+    psi, psi1, psi2 = yaw
+
+    def jz(x: FloatArray) -> FloatArray:
+        return np.column_stack([-x[:, 1], x[:, 0], np.zeros(x.shape[0])])
+
+    flat = np.column_stack([out_p[:, 0], out_p[:, 1], np.zeros(out_p.shape[0])])
+    v_loc = psi1[:, None] * jz(out_p) + out_v
+    a_loc = (
+        -(psi1 * psi1)[:, None] * flat
+        + psi2[:, None] * jz(out_p)
+        + 2.0 * psi1[:, None] * jz(out_v)
+        + out_a
+    )
+    cz, sz = np.cos(psi), np.sin(psi)
+
+    def rz(x: FloatArray) -> FloatArray:
+        return np.column_stack([cz * x[:, 0] - sz * x[:, 1], sz * x[:, 0] + cz * x[:, 1], x[:, 2]])
+
+    return rz(out_p), rz(v_loc), rz(a_loc)
 
 
 # --------------------------------------------------------------------------- planning
@@ -474,7 +549,6 @@ def plan_walk(
         t += move[k] + flat[k] + hesitate[k]
     duration = float(t_move[-1] + move[-1] + end_rest_s) if K else warmup_s + end_rest_s
 
-
     def jit(scale: float) -> FloatArray:
         """Per-stride variation: 1 + scale · N(0, 1)."""
         return np.asarray(1.0 + scale * rng.normal(size=K), dtype=np.float64)
@@ -488,6 +562,15 @@ def plan_walk(
     # Very short moves (the last shuffle) get gentle shapes.
     short = np.clip(L_arr / 0.6, 0.2, 1.0)
     toe, heel, clearance, impact = toe * short, heel * short, clearance * short, impact * short
+
+    # Heel-off: the first part of each move (the flat foot keeps its length; heel rise to toe-off
+    # then takes ~28 % of the stride, as in gait studies); the swing's translation takes the rest.
+    if profile.rolling_foot:
+        heel_off = np.minimum(profile.heel_off_fraction * T_stride, 0.3 * move)
+        t_move = t_move + heel_off
+        move = move - heel_off
+    else:
+        heel_off = np.zeros(K)
 
     r, p, y = (math.radians(a) for a in profile.mount_tilt_deg)
     mount = quat_zyx(np.array([y]), np.array([p]), np.array([r]))[0]
@@ -526,6 +609,7 @@ def plan_walk(
         twist_rad=np.radians(profile.twist_deg) * jit(0.3),
         impact_m=impact,
         mount_q=mount,
+        heel_off_s=heel_off,
         duration_s=duration,
         body_t_s=kt[order],
         body_s_m=ks[order],
@@ -544,8 +628,11 @@ def foot_state(plan: GaitPlan, t_s: FloatArray) -> FootState:
     n = t.shape[0]
     if K == 0:
         k = np.zeros(n, dtype=np.int64)
-    k = np.clip(np.searchsorted(plan.t_move_s, t, side="right") - 1, 0, max(K - 1, 0))
-    before = t < (plan.t_move_s[0] if K else np.inf)
+    rolling = plan.profile.rolling_foot and K > 0
+    # Stride k begins at its heel-off (at its move without ``rolling_foot``).
+    starts = plan.t_move_s - plan.heel_off_s if rolling else plan.t_move_s
+    k = np.clip(np.searchsorted(starts, t, side="right") - 1, 0, max(K - 1, 0))
+    before = t < (starts[0] if K else np.inf)
     T = plan.move_s[k] if K else np.ones(n)
     tau = np.clip((t - plan.t_move_s[k]) / T, 0.0, 1.0) if K else np.zeros(n)
     tau = np.where(before, 0.0, tau)
@@ -582,18 +669,44 @@ def foot_state(plan: GaitPlan, t_s: FloatArray) -> FootState:
     g, g1, g2 = _beta_step(tau, _YAW_A, _YAW_A)
     yaw = psi0 + dpsi * g
     yaw_rate = dpsi * g1 * inv_T
-    a_, a1, _ = _bump(tau, _TOE_P, _TOE_R)
-    b_, b1, _ = _bump(tau, _HEEL_P, _HEEL_R)
+    if rolling:
+        # The toe-down lobe over heel-off and the move, its peak (toe-off) where it was.
+        H = plan.heel_off_s[k]
+        W = T + H
+        sig = np.clip((t - starts[k]) / W, 0.0, 1.0)
+        sig = np.where(before, 0.0, sig)
+        peak = (H + T * _TOE_P / (_TOE_P + _TOE_R)) / W
+        a_, a1, a2 = _bump(sig, _TOE_P, _TOE_P * (1.0 / peak - 1.0))
+        inv_W = 1.0 / W
+        moving = moving | ((sig > 0.0) & (sig < 1.0))
+    else:
+        a_, a1, a2 = _bump(tau, _TOE_P, _TOE_R)
+        inv_W = inv_T
+    b_, b1, b2 = _bump(tau, _HEEL_P, _HEEL_R)
     toe, heel = plan.toe_pitch_rad[k], plan.heel_pitch_rad[k]
     pitch = toe * a_ - heel * b_
-    pitch_rate = (toe * a1 - heel * b1) * inv_T
+    pitch_rate = toe * a1 * inv_W - heel * b1 * inv_T
     c_, c1, _ = _bump(tau, _ROLL_P, _ROLL_P)
     roll = plan.roll_rad[k] * c_
     roll_rate = plan.roll_rad[k] * c1 * inv_T
-    d_, d1, _ = _bump(tau, _TWIST_P1, _TWIST_R1)
-    e_, e1, _ = _bump(tau, _TWIST_P2, _TWIST_R2)
+    d_, d1, d2 = _bump(tau, _TWIST_P1, _TWIST_R1)
+    e_, e1, e2 = _bump(tau, _TWIST_P2, _TWIST_R2)
     yaw = yaw + plan.twist_rad[k] * (d_ - e_)
     yaw_rate = yaw_rate + plan.twist_rad[k] * (d1 - e1) * inv_T
+    if rolling:
+        # The sensor turns about the toe's pivot with the toe-down lobe and about the heel's with
+        # the toe-up lobe (in the air, between them, this is just a smooth part of the path).
+        yaw_acc = (dpsi * g2 + plan.twist_rad[k] * (d2 - e2)) * inv_T2
+        lever = _lever_motion(
+            np.asarray(plan.profile.toe_lever_m, dtype=np.float64),
+            plan.profile.heel_to_toe_m,
+            (toe * a_, toe * a1 * inv_W, toe * a2 * inv_W * inv_W),
+            (heel * b_, heel * b1 * inv_T, heel * b2 * inv_T2),
+            (yaw, yaw_rate, yaw_acc),
+        )
+        pos += lever[0]
+        vel += lever[1]
+        acc += lever[2]
     # Body-frame rate of R = Rz(ψ) Ry(θ) Rx(φ): ω = Rxᵀ Ryᵀ ψ̇ e_z + Rxᵀ θ̇ e_y + φ̇ e_x.
     sp, cp = np.sin(pitch), np.cos(pitch)
     sr, cr = np.sin(roll), np.cos(roll)

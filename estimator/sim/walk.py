@@ -233,7 +233,7 @@ def simulate_walk(
 
     # Footfalls: compare inside each stance, 60 % of the way through its flat part.
     ff_t = plan.footfall_t_s
-    flat_end = np.concatenate([plan.t_move_s, [plan.duration_s]])
+    flat_end = np.concatenate([plan.t_move_s - plan.heel_off_s, [plan.duration_s]])
     ff_cmp = ff_t + 0.6 * (flat_end - ff_t)
     ff_cmp[0] = min(1.0, 0.5 * warmup_s)
     ff_index = np.clip(np.searchsorted(t_true, ff_cmp), 0, n - 1).astype(np.float64)
