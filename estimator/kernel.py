@@ -102,7 +102,8 @@ P_LEVER = 55
 P_LEVER_MIN_S = 56
 P_LEVER_RIDGE = 57
 P_LEVER_MAX = 58
-N_PAR = 59
+P_MAX_PEAK_FRAC = 59
+N_PAR = 60
 
 # Indices into the scalar state ``sc``.
 S_T_PREV = 0
@@ -308,6 +309,24 @@ def _implied_tilt(
     if hsum <= 0.0:
         return math.inf
     return math.hypot(sw_v[jr, 0], sw_v[jr, 1]) / (g * hsum)
+
+
+@jit
+def _still_at_swing_speed(sw_v: FloatArray, jr: int, speed_mps: float, fraction: float) -> bool:
+    """Whether the swing's integrated speed at row jr, ``speed_mps`` (Eq. 13a, before the drift
+    removal), is still at least ``fraction`` of its peak over rows 0..jr (ours).
+
+    Between toe-off and foot-flat the foot speeds up to its swing speed and slows to rest again,
+    so at a true footfall the integrated velocity is only the swing's drift, well below its peak
+    (at most 0.53 of it at the brief stances of the shared real logs, 0.65 on the simulated
+    walks). A slow walker's foot can pass mid-swing with little rotation and nearly constant
+    velocity, so the stance test holds for a few samples (the simulated cane walker at 0.6 m/s:
+    |omega| 0.5-1.3 rad/s, the test below its threshold for 0.04-0.125 s); there the
+    integrated speed is still at 0.96-1.0 of its peak: the foot has not slowed down."""
+    peak = 0.0
+    for r in range(jr + 1):
+        peak = max(peak, math.sqrt(sw_v[r, 0] ** 2 + sw_v[r, 1] ** 2 + sw_v[r, 2] ** 2))
+    return peak > 0.0 and speed_mps >= fraction * peak
 
 
 @jit
@@ -1110,6 +1129,10 @@ def process(
             confirmed = speed < par[P_MAX_SPEED]
             if confirmed:
                 confirmed = _implied_tilt(sw_rate, sw_dt, sw_v, jr, g) < par[P_MAX_TILT_IMPLIED]
+            if confirmed and math.isfinite(par[P_MAX_PEAK_FRAC]):
+                # A foot that comes to rest has slowed down from its swing: a brief stance where
+                # the integrated speed is still near its peak over the swing is mid-swing.
+                confirmed = not _still_at_swing_speed(sw_v, jr, speed, par[P_MAX_PEAK_FRAC])
 
         recovered = -1
         if (not confirmed) and par[P_MAX_AIR] > 0.0 and t - sw_t[0] >= par[P_MAX_AIR]:

@@ -96,6 +96,7 @@ def _params(s: EstimatorSettings, ring: int) -> FloatArray:
     par[K.P_REST_STILLEST] = float(s.zupt.rest_at_stillest)
     par[K.P_TILT_PROFILE] = float(s.zupt.tilt_from_drift)
     par[K.P_MAX_TILT_IMPLIED] = s.stance.max_implied_tilt_rad
+    par[K.P_MAX_PEAK_FRAC] = s.stance.max_stance_peak_fraction
     par[K.P_HDE] = float(s.heading.straight_walk and s.zupt.enabled)
     par[K.P_HDE_GRID] = s.heading.straight_grid_rad
     par[K.P_HDE_MAX_DEV] = s.heading.straight_max_deviation_rad

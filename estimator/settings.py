@@ -125,6 +125,18 @@ class StanceSettings:
     simulated R2 walk's door turn, 0.62 % → 0.02 %). The real logs' brief stances need less:
     from 0.4 to 1.0 six of them give the same figures and SensorConnectData_35 moves by 0.07 %
     at most; at 0.3 they move (SC34 2.65 → 1.77 %, SC35 2.96 → 3.30 %)."""
+    max_stance_peak_fraction: float = 0.8
+    """A brief stance is refused where the swing's integrated speed there is still at least this
+    fraction of its peak over the swing (see ``kernel._still_at_swing_speed``; inf turns it off):
+    a foot that comes to rest has slowed down, and the integrated velocity left at a footfall
+    is only the drift. A slow walker's foot can pass mid-swing with little rotation, so the
+    stance test holds there for a few samples (the simulated cane walker, R3 trial 1, at 0.6
+    m/s: seven such stances confirmed, at 0.96-1.0 of the peak, which cut the swing and let
+    Eq. 13b take its velocity out as drift; six are brief and refused). The brief stances of
+    the shared real logs are at 0.53 of it at most (their figures do not move), the simulated
+    walks' true ones at 0.65. Like the other gates it spares a stance held 3 ``min_stance_s``:
+    SensorConnectData_35's first strides, with a poor attitude, reach their stances at 4-5.6
+    m/s, their peak."""
     swing_lookback_s: float = 0.0
     """Rest samples are held this long before they are final: when the foot lifts, the test
     sees it some samples late, and those samples join the swing (0 turns this off), s.

@@ -13,6 +13,7 @@ Three kinds of check, per route:
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 
@@ -67,6 +68,22 @@ def _runs(key: str) -> list[GuidanceRun]:
     return [r for _, _, r in _walks(key)]
 
 
+def _lost_walk() -> tuple[SuiteWalk, GuidedPoses, GuidanceRun]:
+    """R3-t1 cane fused without the stance detector's swing-speed gate
+    (``StanceSettings.max_stance_peak_fraction``), as before it: false stances in mid-swing cut
+    its strides at the last turn, past the last matches, and the estimate runs off (0.2 -> 1.6 m
+    in its last 14 s, flagged uncertain). A lost estimate, for the checks of what guidance says
+    then (the suite's own walks are no longer lost for long enough)."""
+    if "R3-lost" not in _CACHE:
+        sw = _walks("R3")[1][0]
+        base = FusionSettings()
+        stance = dataclasses.replace(base.estimator.stance, max_stance_peak_fraction=math.inf)
+        fusion = dataclasses.replace(base, estimator=base.estimator.with_(stance=stance))
+        poses = fused_poses(sw.walk, sw.map, fusion)
+        _CACHE["R3-lost"] = [(sw, poses, measure_walk(sw, poses, "fused"))]
+    return _CACHE["R3-lost"][0]
+
+
 def _turn_summary(r: GuidanceRun) -> str:
     return "; ".join(
         f"{r.name} turn {t.index}: announce {t.announce_m:.2f} m, turn {t.turn_m:.2f} m, "
@@ -75,18 +92,18 @@ def _turn_summary(r: GuidanceRun) -> str:
     )  # fmt: skip
 
 
-BARS_XFAIL = {
+BARS_XFAIL: dict[str, str] = {
     # Figures of `lodestone evaluate --suite guidance --json` with the position filter's Q per
     # metre walked and the match error's state (FusionSettings.position). R1 meets every bar
     # since the fused output carries its covariance (154957c), R2 since its std grows mostly
     # with the distance walked, not the time (R2-t1 cane: its last turn dropped at 2bec8a8,
     # 0.65 m std with 0.19 m off; at 7fed7f9 its last turn again, 53 % of its poses
-    # flagged, 23 % now; R3 was 10 of 12 turns and 2 of 4 walks there).
+    # flagged, 23 % now; R3 was 10 of 12 turns and 2 of 4 walks there). R3 since the stance
+    # detector's swing-speed gate (StanceSettings.max_stance_peak_fraction): R3-t1 cane's last
+    # turn and arrival were not said, the IMU alone carrying them past the last matches and two
+    # false stances in mid-swing cutting its strides at the turn (0.0 and 0.03 m for 0.31 and
+    # 0.56 m); 12 of 12 turns and 4 of 4 walks now.
     # No miss is said wrong; each is the estimate's state where a turn or the arrival falls due.
-    "R3": "fused: 11 of 12 turns guided within the bars, 3 of 4 walks meet every bar; R3-t1 "
-    "cane's last turn and arrival are not said: past the last matches the estimate runs off "
-    "(at d44549c 0.2 -> 1.6 m in its last 14 s, the std 0.44 -> 1.17 m, flagged) and guidance "
-    "says 'position uncertain' before the turn (27 % of the walk's poses flagged)",
 }
 
 
@@ -125,7 +142,8 @@ def test_an_uncertain_estimate_is_told_and_nothing_else_said(route: str) -> None
     turn warning, else only a lost estimate),
     held 2 s (the confirm time) plus the longest message (speech in progress ends first),
     always brings "position uncertain"; while told so, no turn, approach, landmark or arrival is
-    said. Holds on R3's lost cane walk as on the others, with the default tolerances and with
+    said. Holds on a lost walk (R3's, :func:`_lost_walk`) as on the suite's, with the default
+    tolerances and with
     strict ones (0.3 m for everything, no start bound: R2's walks have no run over the default
     ones long enough to check)."""
     b = demo_building()
@@ -133,7 +151,8 @@ def test_an_uncertain_estimate_is_told_and_nothing_else_said(route: str) -> None
     strict = GuidanceSettings(turn_std_m=0.3, arrival_std_m=0.3, approach_std_m=0.3,
                               start_drift_fraction=0.0)  # fmt: skip
     episodes = 0
-    for (sw, poses, _), st in itertools.product(_walks(route), (GuidanceSettings(), strict)):
+    walks = _walks(route) + ([_lost_walk()] if route == "R3" else [])
+    for (sw, poses, _), st in itertools.product(walks, (GuidanceSettings(), strict)):
         trace: list[tuple[float, float]] = []
         session, _ = guide(graph, planned_route(graph, b, route), poses, st, trace=trace)
         need, std = np.array(trace).T  # std: the pose's, or guidance's bound near the start

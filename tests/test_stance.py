@@ -236,7 +236,8 @@ def test_implied_tilt_of_a_swing() -> None:
 def test_a_slow_swing_is_not_taken_for_a_stance() -> None:
     """The noiseless simulated R2 walk turns 90° through a door in its second stride; mid-swing
     the foot stops rotating at about 1 g for 0.045 s, and the test holds. The implied-tilt gate
-    refuses that brief stance; without it the walk ends 0.6 % of its length off."""
+    refuses that brief stance, and so does the swing-speed gate (the foot is still at its
+    swing's speed there), each alone; without both the walk ends 0.6 % of its length off."""
     from estimator.sim.building import demo_building
     from estimator.sim.walk import simulate_walk
 
@@ -249,6 +250,105 @@ def test_a_slow_swing_is_not_taken_for_a_stance() -> None:
         return 100.0 * float(np.linalg.norm(xy[-1] - ref[-1])) / w.truth.distance_m
 
     base = EstimatorSettings()
-    ungated = base.with_(stance=replace(base.stance, max_implied_tilt_rad=float("inf")))
+    inf = float("inf")
+    tilt_only = base.with_(stance=replace(base.stance, max_stance_peak_fraction=inf))
+    speed_only = base.with_(stance=replace(base.stance, max_implied_tilt_rad=inf))
+    ungated = base.with_(
+        stance=replace(base.stance, max_implied_tilt_rad=inf, max_stance_peak_fraction=inf)
+    )
     assert final_pct(base) < 0.1
+    assert final_pct(tilt_only) < 0.1
+    assert final_pct(speed_only) < 0.1
     assert final_pct(ungated) > 0.3
+
+
+def _cruising_walk(
+    rate_hz: float = 200.0,
+    strides: int = 4,
+    speed_mps: float = 0.7,
+    ramp_s: float = 0.35,
+    cruise_s: float = 0.09,
+    stance_s: float = 0.6,
+    pitch_rad: float = 0.4,
+    lift_m: float = 0.08,
+    seed: int = 3,
+) -> tuple[Samples, FloatArray, np.ndarray]:
+    """A slow walker's strides along x: the foot speeds up to ``speed_mps`` while it pitches
+    down and lifts (``ramp_s``), cruises level, not turning, at that speed (``cruise_s``), then
+    slows to rest while it pitches up and lands (``ramp_s``), and stands (``stance_s``). In
+    the cruise the sensor reads g and no rotation, as at rest. Returns the samples, the true
+    forward position (N,) m and the cruise rows."""
+    from scipy.spatial.transform import Rotation
+
+    from tests.synthetic_walk import DEFAULT_MOUNT
+
+    segments = [("rest", 1.5)] + [
+        seg
+        for _ in range(strides)
+        for seg in (("up", ramp_s), ("cruise", cruise_s), ("down", ramp_s), ("rest", stance_s))
+    ]
+    t = np.arange(int(sum(d for _, d in segments) * rate_hz)) / rate_hz
+    x, ax, z, az, pitch_rate = (np.zeros_like(t) for _ in range(5))
+    pitch = np.zeros_like(t)
+    cruise = np.zeros(t.shape, dtype=bool)
+    t0 = x0 = 0.0
+    for kind, d in segments:
+        m = (t >= t0) & (t < t0 + d)
+        u = (t[m] - t0) / d
+        if kind == "rest":
+            x[m] = x0
+        elif kind == "cruise":
+            x[m], z[m], cruise[m] = x0 + speed_mps * d * u, lift_m, True
+            x0 += speed_mps * d
+        else:
+            sign = 1.0 if kind == "up" else -1.0  # speeding up, or slowing down
+            x[m] = x0 + speed_mps * d * (u - sign * np.sin(np.pi * u) / np.pi) / 2
+            ax[m] = sign * speed_mps * np.pi / (2 * d) * np.sin(np.pi * u)
+            z[m] = lift_m * (1 - sign * np.cos(np.pi * u)) / 2
+            az[m] = sign * lift_m * (np.pi / d) ** 2 * np.cos(np.pi * u) / 2
+            pitch[m] = -sign * pitch_rad * np.sin(np.pi * u) ** 2
+            pitch_rate[m] = -sign * pitch_rad * np.pi / d * np.sin(2 * np.pi * u)
+            x0 += speed_mps * d / 2
+        t0 += d
+    att = Rotation.from_euler("Y", pitch) * DEFAULT_MOUNT  # sensor-to-floor
+    rt = np.transpose(att.as_matrix(), (0, 2, 1))
+    zero = np.zeros_like(t)
+    rng = np.random.default_rng(seed)
+    acc = np.einsum("nij,nj->ni", rt, np.column_stack([ax, zero, az + G]))
+    gyr = np.einsum("nij,nj->ni", rt, np.column_stack([zero, pitch_rate, zero]))
+    samples = Samples(
+        t, acc + rng.normal(0.0, 0.02, acc.shape), gyr + rng.normal(0.0, 0.004, gyr.shape)
+    )
+    return samples, x, cruise
+
+
+def test_swing_speed_gate_reference() -> None:
+    """_still_at_swing_speed: the integrated speed at a row against its peak over the swing."""
+    from estimator.kernel import _still_at_swing_speed
+
+    speed = np.array([0.0, 0.5, 1.0, 0.6, 0.2])
+    v = np.column_stack([speed * 0.6, speed * 0.8, np.zeros(5)])
+    assert _still_at_swing_speed(v, 2, 1.0, 0.8)  # at the peak: still in the air
+    assert _still_at_swing_speed(v, 3, 0.8, 0.8)  # exactly at the fraction
+    assert not _still_at_swing_speed(v, 4, 0.2, 0.8)  # slowed to 0.2 of it: landed
+    assert not _still_at_swing_speed(v, 0, 0.0, 0.8)  # no motion yet: nothing to judge
+
+
+def test_a_cruising_foot_is_not_taken_for_a_stance() -> None:
+    """A slow walker's foot that cruises mid-swing for 0.09 s at 0.7 m/s without turning reads
+    as a foot at rest (no rotation, specific force g): the stance test holds there, past
+    ``min_swing_s`` and ``min_stance_s``, and the implied tilt (0.4 rad) is within its gate.
+    The integrated speed there is its peak over the swing: the swing-speed gate refuses it.
+    Without the gate each stride is cut in the cruise and Eq. 13b takes the foot's speed out
+    as drift, and the walk records almost no distance (the simulated cane walker's last turn
+    of R3, trial 1)."""
+    samples, x_true, cruise = _cruising_walk()
+    base = EstimatorSettings()
+    ungated = base.with_(stance=replace(base.stance, max_stance_peak_fraction=float("inf")))
+    _, gated_poses = _run(samples, base)
+    _, ungated_poses = _run(samples, ungated)
+    assert not np.any(gated_poses.stance[cruise])
+    assert np.sum(ungated_poses.stance[cruise]) >= 4 * 8  # every cruise, 0.04 s of it at least
+    walked = float(x_true[-1])  # 4 strides of 0.31 m
+    assert abs(float(np.hypot(*gated_poses.position_m[-1, :2])) - walked) < 0.02
+    assert float(np.hypot(*ungated_poses.position_m[-1, :2])) < 0.5 * walked
