@@ -123,6 +123,36 @@ class TurnResult:
         )
         return warning_ok and given_ok and self.direction_ok
 
+    @property
+    def wrong_way(self) -> bool:
+        """A direction said about this turn was against the true path's (issue 8's "an
+        instruction pointing the wrong way")."""
+        return not self.direction_ok
+
+    @property
+    def mistimed(self) -> bool:
+        """Not ok only in when: a warning or the turn instruction said outside its distance bar
+        (or the instruction said twice), every direction the right way."""
+        return not self.ok and self.direction_ok
+
+
+TURN_OUTCOMES = ("guided", "told uncertain instead", "silent", "late or early", "wrong way")
+"""What :func:`turn_outcome` calls a turn: each turn is exactly one of these."""
+
+
+def turn_outcome(t: TurnResult) -> str:
+    """The one word the suite's summary counts a turn under (:data:`TURN_OUTCOMES`): ``wrong
+    way`` (a direction said against the true path) before all else; then ``guided`` (within the
+    bars as written); then ``late or early`` (said the right way, outside a distance bar);
+    ``told uncertain instead`` or ``silent`` for a turn about which nothing wrong was said."""
+    if t.wrong_way:
+        return "wrong way"
+    if t.guided:
+        return "guided"
+    if t.mistimed:
+        return "late or early"
+    return "told uncertain instead" if t.told_uncertain else "silent"
+
 
 @dataclass(frozen=True)
 class GuidanceRun:
@@ -197,6 +227,7 @@ class GuidanceRun:
                        "turn_m": num(t.turn_m), "turn_messages": t.turn_messages,
                        "direction_ok": t.direction_ok, "told_uncertain": t.told_uncertain,
                        "flagged_uncertain": t.flagged_uncertain, "guided": t.guided, "ok": t.ok,
+                       "outcome": turn_outcome(t),
                        "approach_m": num(t.approach_m), "diagnosis": t.diagnosis}
                       for t in self.turns],
             "arrival_m": num(self.arrival_m), "arrivals": self.arrivals, "wrong": list(self.wrong),
@@ -684,13 +715,11 @@ def format_guidance(runs: list[GuidanceRun]) -> str:
             continue
         ts = [t for r in rs for t in r.turns]
         label = key[1] if key[0] == "route" else key[0]
+        outcomes = [turn_outcome(t) for t in ts]
+        counts = ", ".join(f"{o} {outcomes.count(o)}" for o in TURN_OUTCOMES)
         line = (
             f"  {label:10s} walks {len(rs)}: bars met {sum(r.bars_met for r in rs)}, safe "
-            f"{sum(r.passed for r in rs)}; turns {len(ts)}: guided "
-            f"{sum(t.guided for t in ts)}, told uncertain instead "
-            f"{sum(t.told_uncertain and t.ok and not t.guided for t in ts)}, silent "
-            f"{sum(not t.told_uncertain and t.ok and not t.guided for t in ts)}, wrong "
-            f"{sum(not t.ok for t in ts)}"
+            f"{sum(r.passed for r in rs)}; turns {len(ts)}: {counts}"
         )
         if key[0] == "route":
             line += (
@@ -707,7 +736,11 @@ def format_guidance(runs: list[GuidanceRun]) -> str:
         f"wrong turn told within {WRONG_TURN_MAX_M:g} m of the junction and a turn back within "
         f"{TURN_BACK_MAX_M:g} m walked ('told m'). 'bars': all of them met as written; 'safe': "
         "nothing said was wrong (what was not said is no error there: a turn or arrival told "
-        "\"position uncertain\" instead is 'unc.'). 'unc': share of "
+        "\"position uncertain\" instead is 'unc.'). Per route, each turn is counted once: "
+        "'wrong way' (a direction said against the true path), 'guided' (within the bars), "
+        "'late or early' (said the right way but outside a distance bar: it misses the bars; "
+        "it is not safe on a route, a scenario's walk is judged on its warning), 'told "
+        "uncertain instead', 'silent'. 'unc': share of "
         "poses the estimate flags uncertain. 'announce m' includes a start message's preview "
         "of the first turn when no warning followed it.",
     ]

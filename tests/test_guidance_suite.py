@@ -4,9 +4,22 @@ and back, so that guidance reroutes in the middle of a route walk."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from app.guidance_suite import GuidedPoses, demo_graph, measure, planned_route, true_poses
+from app.guidance_suite import (
+    TURN_OUTCOMES,
+    GuidanceRun,
+    GuidedPoses,
+    TurnResult,
+    demo_graph,
+    format_guidance,
+    measure,
+    planned_route,
+    true_poses,
+    turn_outcome,
+)
 from estimator.sim.building import demo_building
 from estimator.sim.walk import simulate_walk
 
@@ -64,3 +77,49 @@ def test_a_turn_is_judged_on_the_pass_nearest_in_time() -> None:
     assert _path_turn_sign(path, 300, corner) < 0  # right, at the second
     # Said once the walker has gone on north (the walk ends there): no pass left to judge by.
     assert np.isnan(_path_turn_sign(path, 399, corner))
+
+
+def _turn(i: int, turn_m: float, direction_ok: bool = True, told_unc: bool = False) -> TurnResult:
+    said = math.isfinite(turn_m)
+    return TurnResult(i, "left" if said else "", 5.0 if said else math.nan, turn_m,
+                      1 if said else 0, direction_ok, told_unc, told_unc)  # fmt: skip
+
+
+def _summary(text: str, label: str) -> str:
+    return next(line for line in text.splitlines() if line.startswith(f"  {label} "))
+
+
+def test_the_summary_counts_each_turn_once_under_the_word_for_it() -> None:
+    """Issue 8's bar is "no instruction pointing the wrong way": the summary's 'wrong way' counts
+    only turns said against the true path; a turn instruction said 1.1 m from the turn, the
+    right way (turn_back-t0-cane's), is 'late or early', and its scenario walk, told in time
+    and rerouted, stays safe. Every turn is counted under exactly one word."""
+    guided, late, wrong = _turn(0, 0.5), _turn(1, 1.1), _turn(2, 0.5, direction_ok=False)
+    unc, silent = _turn(3, math.nan, told_unc=True), _turn(4, math.nan)
+    assert [turn_outcome(t) for t in (guided, unc, silent, late, wrong)] == list(TURN_OUTCOMES)
+    assert late.mistimed and not late.wrong_way and not late.ok and not late.guided
+    assert wrong.wrong_way and not wrong.mistimed
+    assert not any(t.mistimed or t.wrong_way for t in (guided, unc, silent))
+
+    def run(
+        name: str, scenario: str, turns: tuple[TurnResult, ...], wrong: tuple[str, ...] = ()
+    ) -> GuidanceRun:
+        return GuidanceRun(name, scenario, "R1", "cane", 1, "fused", 0.2, 0.0, turns, 0.5, 1,
+                           wrong, 0, 0, 3.0, True)  # fmt: skip
+
+    back = run("turn_back-t0-cane", "turn_back", (guided, late))
+    route = run(
+        "R1-t0-typical", "route", (guided, late, wrong, unc, silent), ("turn 2: said left",)
+    )
+    assert back.passed and not route.passed
+    text = format_guidance([back, route])
+    assert _summary(text, "turn_back").endswith(
+        "turns 2: guided 1, told uncertain instead 0, silent 0, late or early 1, wrong way 0; "
+        "false warnings or directions 0"
+    )
+    line = _summary(text, "R1")
+    assert ("turns 5: guided 1, told uncertain instead 1, silent 1, late or early 1, wrong way 1"
+            in line), line  # fmt: skip
+    assert next(row for row in text.splitlines() if row.startswith("turn_back-t0-cane")).endswith(
+        " yes"
+    )
