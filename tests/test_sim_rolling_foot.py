@@ -110,10 +110,10 @@ def test_rolling_foot_is_still_when_flat_and_keeps_the_footfalls() -> None:
 @pytest.mark.parametrize("rolling", [False, True])
 def test_where_the_stance_test_lets_go(rolling: bool) -> None:
     """The estimator's last stance row before each swing: on a rolling foot, inside heel-off,
-    where the foot turns and the sensor moves at |ω| |r|; on a still one, a few ms after the lift
-    (the trailing test's lag), the sensor barely moving yet (its onset is τ^3.2). (Noiseless, the
-    test lets go at 0.37 rad/s on a rolling foot: the shared logs' 1.5–2.3 rad/s, median per log,
-    are not reached; see bench/rolling_foot.py.)"""
+    where the foot turns (noiseless: 1.45 rad/s, median; the shared logs 1.5–2.3 rad/s, median
+    per log) and the sensor moves at |ω| |r| (0.10 m/s; the logs 0.09–0.17); on a still one, a
+    few ms after the lift (the trailing test's lag), the sensor barely moving yet (the swing's
+    onset is τ^3.2)."""
     w = _walk(ROLLING if rolling else PROFILES["typical"])
     poses = Estimator().run(w.samples)
     s = poses.stance.astype(np.int64)
@@ -133,7 +133,8 @@ def test_where_the_stance_test_lets_go(rolling: bool) -> None:
     lever = float(np.linalg.norm(ROLLING.toe_lever_m))
     assert float(np.mean(rate[~lifted] > 0.0)) > 0.9, "inside heel-off the foot turns"
     assert np.allclose(speed[~lifted], lever * rate[~lifted], rtol=1e-9)
-    assert float(np.median(speed)) > 0.015
+    assert 1.0 < float(np.median(rate)) < 2.5
+    assert 0.07 < float(np.median(speed)) < 0.18
 
 
 def test_the_sim_suites_walker_switch() -> None:

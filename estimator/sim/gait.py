@@ -95,15 +95,14 @@ class WalkerProfile:
     from level at rest), so its x axis points forward and down."""
 
     rolling_foot: bool = False
-    """The foot rolls over its toes and heel (ours; off by default while its figures are judged):
-    heel-off begins ``heel_off_fraction`` of a stride before the foot's translation does, and the
-    pitch then grows slowly (the toe-down lobe's onset, τ^2.2, over the longer window, its peak,
-    the toe-off, at the same share of the translation) while the foot turns about the
-    metatarsal heads; the
-    toe-up lobe of the heel strike turns it about the heel. The sensor sits ``toe_lever_m`` from
-    the toe's pivot, so in the last part of stance, as on a real foot, it rotates (1.5–2.5 rad/s
-    where a stance test lets go on the shared logs) and moves (ω × r, ~0.1 m/s). Off: the
-    sensor's path and attitude are drawn independently and the foot is still until it lifts."""
+    """The foot rolls over its toes (ours; off by default while its figures are judged): each
+    move begins with heel-off (``heel_off_fraction`` of the stride before the swing's
+    translation), a heel rise about the metatarsal heads that grows slowly (τ^2.2) to
+    ``heel_rise_deg`` at toe-off, the sensor ``toe_lever_m`` from that pivot; so in the last part
+    of stance, as on a real foot, the sensor turns (1.45 rad/s where the estimator's stance test
+    lets go on the noisy GX5 walks; the shared logs 1.5–2.3) and moves (ω × r, 0.10 m/s; the
+    logs 0.09–0.17). Off: the sensor's path and attitude are drawn independently and the foot is
+    still until the swing."""
     heel_off_fraction: float = 0.08
     """Heel-off to the start of the swing's translation, as a share of the stride (taken from
     the start of the move, the flat foot keeping its length): heel rise to toe-off is then
@@ -113,9 +112,11 @@ class WalkerProfile:
     """The sensor from the point the foot rolls about at heel-off (the metatarsal heads), foot
     frame (x forward, z up), m: an instep sensor 6 cm behind and 4 cm above them (7.2 cm; the
     lever-arm fit of ``zupt.lever_arm`` finds 6–8 cm on the shared logs)."""
-    heel_to_toe_m: float = 0.18
-    """Heel contact to the metatarsal heads along the foot (~0.7 of a 0.26 m foot), m: the
-    sensor sits ``toe_lever_m`` + (this, 0, 0) from the heel, the pivot of the heel strike."""
+    heel_rise_deg: float = 20.0
+    """Pitch the heel rise alone reaches at toe-off, deg (the rest of ``toe_off_pitch_deg`` is
+    the swing's toe-down lobe): from heel-off it grows as τ^2.2, so that the foot turns a few
+    degrees at 1–2 rad/s before its lift, as real foot IMUs show (the shared logs turn
+    7.7–9.1° over a stance the estimator holds and let go at 1.5–2.3 rad/s)."""
 
     def stride_length_m(self, speed_mps: FloatArray | float) -> FloatArray:
         return np.asarray(self.stride_coef * np.power(speed_mps, 0.6), dtype=np.float64)
@@ -331,31 +332,23 @@ def _impact(u: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
 
 def _lever_motion(
     toe_lever_m: FloatArray,
-    heel_to_toe_m: float,
     toe_down: tuple[FloatArray, FloatArray, FloatArray],
-    toe_up: tuple[FloatArray, FloatArray, FloatArray],
     yaw: tuple[FloatArray, FloatArray, FloatArray],
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Where the foot's roll puts the sensor, and its two time derivatives, (N, 3) each (floor
-    frame, m, m/s, m/s²): Rz(ψ) [(Ry(θ₊) − I) r_toe + (Ry(−θ₋) − I) r_heel], θ₊ the toe-down
-    pitch (turning about the metatarsal heads), θ₋ the toe-up pitch (about the heel), r the
-    sensor from each pivot (foot frame), each angle given with its first two derivatives."""
-    out_p = np.zeros((toe_down[0].shape[0], 3))
-    out_v = np.zeros_like(out_p)
-    out_a = np.zeros_like(out_p)
-    heel_lever = toe_lever_m + np.array([heel_to_toe_m, 0.0, 0.0])
-    for (th, th1, th2), sign, r in ((toe_down, 1.0, toe_lever_m), (toe_up, -1.0, heel_lever)):
-        ang, w, al = sign * th, sign * th1, sign * th2
-        c, s = np.cos(ang), np.sin(ang)
-        # (Ry(θ) − I) r and its θ-derivatives; Ry(θ) r = (c rx + s rz, ry, −s rx + c rz).
-        u = np.column_stack(
-            [r[0] * (c - 1) + r[2] * s, np.zeros_like(c), -r[0] * s + r[2] * (c - 1)]
-        )
-        du = np.column_stack([-r[0] * s + r[2] * c, np.zeros_like(c), -r[0] * c - r[2] * s])
-        ddu = np.column_stack([-r[0] * c - r[2] * s, np.zeros_like(c), r[0] * s - r[2] * c])
-        out_p += u
-        out_v += du * w[:, None]
-        out_a += ddu * (w * w)[:, None] + du * al[:, None]
+    frame, m, m/s, m/s²): Rz(ψ) (Ry(θ) − I) r, θ the heel rise's pitch (turning about the
+    metatarsal heads), r the sensor from that pivot (foot frame), each angle given with its first
+    two derivatives."""
+    th, w, al = toe_down
+    r = toe_lever_m
+    c, s = np.cos(th), np.sin(th)
+    # (Ry(θ) − I) r and its θ-derivatives; Ry(θ) r = (c rx + s rz, ry, −s rx + c rz).
+    zero = np.zeros_like(c)
+    out_p = np.column_stack([r[0] * (c - 1) + r[2] * s, zero, -r[0] * s + r[2] * (c - 1)])
+    du = np.column_stack([-r[0] * s + r[2] * c, zero, -r[0] * c - r[2] * s])
+    ddu = np.column_stack([-r[0] * c - r[2] * s, zero, r[0] * s - r[2] * c])
+    out_v = du * w[:, None]
+    out_a = ddu * (w * w)[:, None] + du * al[:, None]
     # Turned by Rz(ψ): d/dt Rz v = Rz (ψ̇ J v + v̇), J = [e_z]×; the second derivative likewise.
     psi, psi1, psi2 = yaw
 
@@ -669,23 +662,31 @@ def foot_state(plan: GaitPlan, t_s: FloatArray) -> FootState:
     g, g1, g2 = _beta_step(tau, _YAW_A, _YAW_A)
     yaw = psi0 + dpsi * g
     yaw_rate = dpsi * g1 * inv_T
+    a_, a1, a2 = _bump(tau, _TOE_P, _TOE_R)
     if rolling:
-        # The toe-down lobe over heel-off and the move, its peak (toe-off) where it was.
+        # Heel rise: the foot turns about the metatarsal heads from heel-off, slowly at first
+        # (τ^2.2), to ``heel_rise_deg`` at toe-off (where the toe-down lobe peaks), and back to
+        # zero by the heel strike; the toe-down lobe is lowered by as much.
         H = plan.heel_off_s[k]
         W = T + H
         sig = np.clip((t - starts[k]) / W, 0.0, 1.0)
         sig = np.where(before, 0.0, sig)
         peak = (H + T * _TOE_P / (_TOE_P + _TOE_R)) / W
-        a_, a1, a2 = _bump(sig, _TOE_P, _TOE_P * (1.0 / peak - 1.0))
-        inv_W = 1.0 / W
+        h_, h1, h2 = _bump(sig, _TOE_P, _TOE_P * (1.0 / peak - 1.0))
+        # (Half the stride's toe-off pitch at most: a shuffle's foot barely rises.)
+        rise = np.minimum(math.radians(plan.profile.heel_rise_deg), 0.5 * plan.toe_pitch_rad[k])
+        th_r = (rise * h_, rise * h1 / W, rise * h2 / (W * W))
         moving = moving | ((sig > 0.0) & (sig < 1.0))
     else:
-        a_, a1, a2 = _bump(tau, _TOE_P, _TOE_R)
-        inv_W = inv_T
+        rise = np.zeros(n)
+        th_r = (rise, rise, rise)
     b_, b1, b2 = _bump(tau, _HEEL_P, _HEEL_R)
-    toe, heel = plan.toe_pitch_rad[k], plan.heel_pitch_rad[k]
+    toe, heel = plan.toe_pitch_rad[k] - rise, plan.heel_pitch_rad[k]
     pitch = toe * a_ - heel * b_
-    pitch_rate = toe * a1 * inv_W - heel * b1 * inv_T
+    pitch_rate = (toe * a1 - heel * b1) * inv_T
+    if rolling:
+        pitch = pitch + th_r[0]
+        pitch_rate = pitch_rate + th_r[1]
     c_, c1, _ = _bump(tau, _ROLL_P, _ROLL_P)
     roll = plan.roll_rad[k] * c_
     roll_rate = plan.roll_rad[k] * c1 * inv_T
@@ -694,15 +695,11 @@ def foot_state(plan: GaitPlan, t_s: FloatArray) -> FootState:
     yaw = yaw + plan.twist_rad[k] * (d_ - e_)
     yaw_rate = yaw_rate + plan.twist_rad[k] * (d1 - e1) * inv_T
     if rolling:
-        # The sensor turns about the toe's pivot with the toe-down lobe and about the heel's with
-        # the toe-up lobe (in the air, between them, this is just a smooth part of the path).
+        # The sensor turns about the toe's pivot with the heel rise (in the air, after toe-off,
+        # this is just a smooth part of the path, gone by the heel strike).
         yaw_acc = (dpsi * g2 + plan.twist_rad[k] * (d2 - e2)) * inv_T2
         lever = _lever_motion(
-            np.asarray(plan.profile.toe_lever_m, dtype=np.float64),
-            plan.profile.heel_to_toe_m,
-            (toe * a_, toe * a1 * inv_W, toe * a2 * inv_W * inv_W),
-            (heel * b_, heel * b1 * inv_T, heel * b2 * inv_T2),
-            (yaw, yaw_rate, yaw_acc),
+            np.asarray(plan.profile.toe_lever_m, dtype=np.float64), th_r, (yaw, yaw_rate, yaw_acc)
         )
         pos += lever[0]
         vel += lever[1]
