@@ -21,7 +21,10 @@ the matcher and the position filter, and splits the error against the simulator'
 (c) **between matches** — the footfall error against the distance walked since the last fused
     match, and at the first footfall after each;
 (d) **along / across** — each footfall's error split along the route's tangent at the true
-    foot (walking sense) and across it (+: right of the walking direction).
+    foot (walking sense) and across it (+: right of the walking direction);
+(e) **by corner** — the same split binned by the true foot's arc past the last corner of the
+    route (20-135°; negative: the last 3 m before the next one), with each bin's share of the
+    error sum: what the lag after a turn costs against the straights.
 
 Oracles (``--oracles``), each a full re-run with one part made perfect: ``map`` the survey's
 samples placed at their true arc (the same readings, sensor noise and surveyor's sideways
@@ -81,6 +84,8 @@ from estimator.types import FloatArray  # noqa: E402
 
 DIST_BINS_M = (0.0, 0.5, 1.0, 2.0, 4.0, 8.0, math.inf)
 """Bins of the distance walked since the last fused match, m (part c)."""
+CORNER_BINS_M = (-3.0, -1.0, 0.0, 1.0, 2.0, 4.0, 7.0, 12.0, math.inf)
+"""Bins of the true foot's arc past the last corner, m (part e; negative: before the next)."""
 
 
 # --------------------------------------------------------------------------- geometry
@@ -377,6 +382,21 @@ def budget_walk(
         sel = (since >= lo) & (since < hi)
         bins.append({"from_m": lo, "to_m": hi, "n": int(sel.sum()),
                      "mean_error_m": float(e[sel].mean()) if sel.any() else math.nan})  # fmt: skip
+    # (e) the footfalls by their arc past the last corner (or before the next, within 3 m).
+    va_f = geo.corner_arcs()
+    if va_f.size:
+        rel = s_f[:, None] - va_f[None]
+        past = np.where(rel >= 0, rel, np.inf).min(axis=1)
+        before = np.where(rel < 0, -rel, np.inf).min(axis=1)
+        from_corner = np.where(before <= -CORNER_BINS_M[0], -before, past)
+    else:
+        from_corner = np.full(e.shape, np.inf)
+    corner_bins = []
+    for lo, hi in zip(CORNER_BINS_M[:-1], CORNER_BINS_M[1:], strict=True):
+        sel = (from_corner >= lo) & (from_corner < hi) & np.isfinite(e)
+        corner_bins.append({"from_m": lo, "to_m": hi, "n": int(sel.sum()),
+                            "along": _stats(along[sel]), "across": _stats(across[sel]),
+                            "error_sum_m": float(e[sel].sum())})  # fmt: skip
     first = np.zeros(e.shape, dtype=bool)
     if ft.size:
         kk = np.searchsorted(t_ff, ft, side="right")  # the first footfall after each fusion
@@ -397,6 +417,7 @@ def budget_walk(
         "z_along": _stats(z_along),
         "z_across": _stats(z_across),
         "since_bins": bins,
+        "corner_bins": corner_bins,
         "after_fusion_mean_error_m": float(e[first].mean()) if first.any() else math.nan,
         "scale_mean": float(np.mean([m.scale for _, m, _ in acc])) if acc else math.nan,
     }
@@ -492,6 +513,18 @@ def run_budget(
                 bins.append({"from_m": bn["from_m"], "to_m": bn["to_m"], "n": n,
                              "mean_error_m": tot / n if n else math.nan})  # fmt: skip
             agg["since_bins"] = bins
+            total = sum(sum(c["error_sum_m"] for c in p["corner_bins"]) for p in per)
+            cbins = []
+            for j, cb in enumerate(per[0]["corner_bins"]):
+                parts = [p["corner_bins"][j] for p in per]
+                n = sum(c["n"] for c in parts)
+                esum = sum(c["error_sum_m"] for c in parts)
+                cbins.append({"from_m": cb["from_m"], "to_m": cb["to_m"], "n": n,
+                              "along": _mean_stats([c["along"] for c in parts]),
+                              "across": _mean_stats([c["across"] for c in parts]),
+                              "mean_error_m": esum / n if n else math.nan,
+                              "error_share": esum / total if total > 0 else math.nan})  # fmt: skip
+            agg["corner_bins"] = cbins
             r[oracle] = agg
         out["routes"][route] = r
     return out
@@ -545,6 +578,15 @@ def format_budget(r: dict[str, Any]) -> str:
             cells = " ".join(f"{bn['from_m']:g}-{bn['to_m']:g}:{bn['mean_error_m']:.3f}"
                              f"({bn['n']})" for bn in o["since_bins"])  # fmt: skip
             lines.append(f"  (c) {oracle:8s} error by m walked since a fusion: {cells}")
+            for cb in o["corner_bins"]:
+                if not cb["n"]:
+                    continue
+                al, ac = cb["along"], cb["across"]
+                lines.append(f"  (e) {oracle:8s} {cb['from_m']:+5g}..{cb['to_m']:+5g} m past a "
+                             f"corner: n {cb['n']:4d} mean {cb['mean_error_m']:.3f} (share "
+                             f"{cb['error_share']:.3f}) along bias {_f(al['bias'])} rms "
+                             f"{al['rms']:.3f} across bias {_f(ac['bias'])} rms "
+                             f"{ac['rms']:.3f}")  # fmt: skip
     return "\n".join(lines)
 
 
