@@ -102,7 +102,7 @@ def ablation_variants(base: EstimatorSettings) -> list[tuple[str, EstimatorSetti
     indoors it made the heading worse) and add one change each. Then the defaults, and the
     defaults with an option they leave off (measured, not adopted).
     """
-    ungated = replace(base.stance, max_implied_tilt_rad=math.inf)
+    ungated = replace(base.stance, max_implied_tilt_rad=math.inf, max_stance_peak_fraction=math.inf)
     thesis_stance = replace(ungated, detector="threshold", max_airborne_s=0.0)
     tilt_at_rests = replace(base.zupt, tilt_from_drift=False)
     first_row_rest = replace(tilt_at_rests, rest_at_stillest=False)
@@ -118,6 +118,7 @@ def ablation_variants(base: EstimatorSettings) -> list[tuple[str, EstimatorSetti
     adaptive_shoe = replace(ungated, detector="shoe", shoe_adaptive=True, max_airborne_s=0.0)
     recovering = replace(adaptive_shoe, max_airborne_s=base.stance.max_airborne_s)
     gated = replace(recovering, max_implied_tilt_rad=base.stance.max_implied_tilt_rad)
+    speed_gated = replace(gated, max_stance_peak_fraction=base.stance.max_stance_peak_fraction)
     thesis = base.with_(stance=thesis_stance, zupt=no_tilt, heading=no_hde)
     rows: list[tuple[str, EstimatorSettings]] = [
         ("integration, no ZUPT",
@@ -144,6 +145,8 @@ def ablation_variants(base: EstimatorSettings) -> list[tuple[str, EstimatorSetti
          thesis.with_(orientation=raw_corr, stance=recovering, zupt=base.zupt)),
         ("  + implied-tilt gate on brief stances",
          thesis.with_(orientation=raw_corr, stance=gated, zupt=base.zupt)),
+        ("  + swing-speed gate on brief stances",
+         thesis.with_(orientation=raw_corr, stance=speed_gated, zupt=base.zupt)),
     ]  # fmt: skip
     rows.append(("defaults", base))
     learning = replace(base.calibration, online_gyro_bias=True)

@@ -16,7 +16,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from app.cli import main
-from app.evaluation import evaluate_recording
+from app.evaluation import ablation_variants, evaluate_recording
 from estimator import EstimatorSettings
 from estimator.evaluate import errors_against_footfalls
 from maps.formats.recording import write_recording
@@ -115,3 +115,18 @@ def test_path_ratio_sees_scale_and_nothing_else(seed: int, angle: float, scale: 
     assert errors_against_footfalls(moved, truth).path_ratio == pytest.approx(1.0, rel=1e-9)
     scaled = errors_against_footfalls(scale * moved, truth).path_ratio
     assert scaled == pytest.approx(scale, rel=1e-9)
+
+
+def test_ablation_adds_each_improvement_up_to_the_defaults() -> None:
+    """The cumulative rows of the ablation must end at the defaults (an improvement added to the
+    defaults without its row would hide in every row above), and the thesis rows must carry
+    none of our stance gates."""
+    base = EstimatorSettings()
+    rows = ablation_variants(base)
+    names = [n for n, _ in rows]
+    last_ours = rows[names.index("defaults") - 1][1]
+    assert last_ours == base
+    thesis = dict(rows)["ZUPT (thesis threshold stance)"].stance
+    assert thesis.detector == "threshold"
+    assert math.isinf(thesis.max_implied_tilt_rad)
+    assert math.isinf(thesis.max_stance_peak_fraction)
