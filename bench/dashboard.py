@@ -3,6 +3,8 @@ logged-in caregiver browsers, each following one of its walkers, against one ser
 
     .venv/bin/python bench/dashboard.py [--walkers 20] [--browsers 5] [--seconds 40] [--json]
     .venv/bin/python bench/dashboard.py --write-docs docs/benchmarks.md
+    .venv/bin/python bench/dashboard.py --readers-only   # the server's share: no browsers
+    .venv/bin/python bench/dashboard.py --trace /tmp/dash-trace   # DevTools traces
 
 The server (uvicorn, SQLite, the in-process live bus, the dashboard) runs in another process;
 the devices (``app.device_client.DeviceClient``, as bench/ingest.py streams them: 200 Hz,
@@ -25,6 +27,14 @@ WebGL frames drawn per second and its GPU process's CPU ms per frame). The panel
 applied ahead of WebGL frames (web/page_scripts.py), so how long scene messages (the marker)
 waited in viser's page queue for a frame is reported apart (p50/p95/max). A protocol-level reader
 (no browser) of the first caregiver's view gives the server's and relay's share of the lag.
+
+``--readers-only``: the K caregivers are protocol-level readers instead of browsers (each picks
+its first walker in Follow, as the browsers do, and decodes every window; no rendering), so the
+ingest figures are the server's own under K caregivers, without K software renderers on the
+same cores. ``--trace DIR``: each browser's DevTools trace of the streaming time (DIR/browser<k>
+.json, for chrome://tracing or Perfetto) and, per browser, its longest main-thread task: its
+length against the thread's own CPU time in it (far less = the thread was waiting: on a starved
+machine, for a core), what it ran (trace events by self time) and where (V8 samples).
 """
 
 from __future__ import annotations
@@ -43,6 +53,7 @@ import tempfile
 import threading
 import time
 import urllib.request
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -279,14 +290,40 @@ RAW_UPDATED = re.compile(rb"(Walker \d+)\*\* \xe2\x80\x94 [^\n]*?\xc2\xb7 update
                          rb"(\d\d):(\d\d):(\d\d)\.(\d)")  # fmt: skip
 
 
+def _follow_update(inner: bytes, follow: str) -> bytes | None:
+    """The GuiUpdateMessage choosing ``follow`` in the page's Follow dropdown (as a browser's
+    click sends it), once a window has created the dropdown; else None."""
+    import msgspec
+
+    try:
+        msgs = msgspec.msgpack.decode(inner)
+    except msgspec.DecodeError:
+        return None
+    todo = [msgs]
+    while todo:
+        m = todo.pop()
+        if isinstance(m, list):
+            todo += m
+        elif isinstance(m, dict):
+            props = m.get("props")
+            if isinstance(props, dict) and props.get("label") == "Follow" and "uuid" in m:
+                return msgspec.msgpack.encode({"type": "GuiUpdateMessage", "uuid": m["uuid"],
+                                               "updates": {"value": follow}})  # fmt: skip
+            todo += list(m.values())
+    return None
+
+
 def _raw_reader(url: str, cookie: str, stop: threading.Event,
-                out: list[tuple[float, str, float]]) -> None:  # fmt: skip
+                out: list[tuple[float, str, float]],
+                follow: str | None = None) -> None:  # fmt: skip
     """A protocol-level client of the dashboard (no browser): every message window viser
     sends through the relay is decoded (zstd msgpack, viser's wire format) and each walker
     line's ``updated`` stamp recorded with the wall time it arrived, to tell the server's and
-    relay's share of the lag from the browser's."""
+    relay's share of the lag from the browser's. With ``follow``, it chooses that walker in the
+    Follow dropdown once the page's GUI has arrived, as a caregiver's browser does."""
     import msgspec
     import zstandard
+    from websockets.exceptions import ConnectionClosed
     from websockets.sync.client import connect
 
     dz = zstandard.ZstdDecompressor()
@@ -304,20 +341,137 @@ def _raw_reader(url: str, cookie: str, stop: threading.Event,
                 msg = ws.recv(timeout=0.5)
             except TimeoutError:
                 continue
+            except ConnectionClosed:
+                if stop.is_set():  # (the server stopping at the end)
+                    return
+                raise
             got = time.time()
             if not isinstance(msg, bytes) or len(msg) < 16:
                 continue
             n_in = int.from_bytes(msg[0:8], "little")
             n_c = int.from_bytes(msg[8:16], "little")
             inner = dz.decompress(msg[16 : 16 + n_c], max_output_size=n_in)
+            if follow is not None:
+                choose = _follow_update(inner, follow)
+                if choose is not None:
+                    ws.send(choose)
+                    print(f"reader: {follow} chosen in Follow", file=sys.stderr, flush=True)
+                    follow = None
             for m in RAW_UPDATED.finditer(inner):
                 name = m.group(1).decode()
                 h, mi, sec, tenth = (g.decode() for g in m.groups()[1:])
                 out.append((got, name, _shown_unix_s(h, mi, sec, tenth, got)))
 
 
+TRACE_CATEGORIES = ["devtools.timeline", "disabled-by-default-devtools.timeline", "toplevel",
+                    "v8", "v8.execute", "disabled-by-default-v8.cpu_profiler", "gpu", "blink",
+                    "blink.user_timing", "disabled-by-default-v8.gc"]  # fmt: skip
+
+
+def trace_summary(trace: dict[str, Any], top: int = 12) -> dict[str, Any]:
+    """The longest main-thread task of the page in a DevTools trace (``--trace``): its length,
+    the trace events inside it by self time (ms: what the thread did, e.g. a WebGL call waiting
+    on the GPU process, a GC, a layout) and the JavaScript functions the V8 sampler caught it in
+    (self samples by function, and by function anywhere on the stack), each in ms."""
+    ev = trace.get("traceEvents", trace if isinstance(trace, list) else [])
+    mains = {(e["pid"], e["tid"]) for e in ev if e.get("ph") == "M"
+             and e.get("name") == "thread_name"
+             and e["args"].get("name") == "CrRendererMain"}  # fmt: skip
+    tasks = [e for e in ev if e.get("ph") == "X" and (e.get("pid"), e.get("tid")) in mains
+             and e.get("name") in ("RunTask", "ThreadControllerImpl::RunTask")]  # fmt: skip
+    # (not the task in which tracing started V8's sampler: that is the trace's own cost)
+    starts = [e["ts"] for e in ev if e.get("name") == "CpuProfiler::StartProfiling"]
+    tasks = [e for e in tasks
+             if not any(e["ts"] <= s <= e["ts"] + e.get("dur", 0) for s in starts)]  # fmt: skip
+    if not tasks:
+        return {"longest_task_ms": None}
+    t = max(tasks, key=lambda e: e.get("dur", 0))
+    pid, tid, t0, t1 = t["pid"], t["tid"], t["ts"], t["ts"] + t.get("dur", 0)
+    inside = sorted((e for e in ev if e.get("ph") == "X" and e.get("pid") == pid
+                     and e.get("tid") == tid and t0 <= e["ts"] and e["ts"] + e.get("dur", 0) <= t1),
+                    key=lambda e: (e["ts"], -e.get("dur", 0)))  # fmt: skip
+    self_us: dict[str, float] = {}
+    stack: list[tuple[str, float]] = []  # (name, end)
+    for e in inside:
+        while stack and stack[-1][1] <= e["ts"]:
+            stack.pop()
+        name, dur = e["name"], float(e.get("dur", 0))
+        if stack:
+            self_us[stack[-1][0]] = self_us.get(stack[-1][0], 0.0) - dur
+        self_us[name] = self_us.get(name, 0.0) + dur
+        stack.append((name, e["ts"] + dur))
+    # the V8 sampler's samples within the task (Profile/ProfileChunk events of its thread)
+    nodes: dict[int, tuple[str, int | None]] = {}
+    leaf: dict[str, int] = {}
+    anywhere: dict[str, int] = {}
+    n_samples, ts = 0, None
+    # (the main thread's profile, not a worker's)
+    profiles = {e.get("id") for e in ev if e.get("name") == "Profile" and e.get("pid") == pid
+                and e.get("tid") == tid}  # fmt: skip
+    for e in ev:
+        if e.get("name") not in ("Profile", "ProfileChunk") or e.get("id") not in profiles:
+            continue
+        d = e.get("args", {}).get("data", {})
+        if e["name"] == "Profile":
+            ts = d.get("startTime", ts)
+            continue
+        prof = d.get("cpuProfile", {})
+        for nd in prof.get("nodes", []):
+            cf = nd.get("callFrame", {})
+            fn = cf.get("functionName") or "(anonymous)"
+            where = f"{fn} {cf.get('url', '').rsplit('/', 1)[-1]}:{cf.get('lineNumber', -1)}" \
+                f":{cf.get('columnNumber', -1)}" if cf.get("url") else fn  # fmt: skip
+            nodes[nd["id"]] = (where, nd.get("parent"))
+        if ts is None:
+            continue
+        for sid, dt_us in zip(prof.get("samples", []), d.get("timeDeltas", []), strict=False):
+            ts += dt_us
+            if not t0 <= ts <= t1 or sid not in nodes:
+                continue
+            n_samples += 1
+            leaf[nodes[sid][0]] = leaf.get(nodes[sid][0], 0) + 1
+            seen: set[str] = set()
+            cur = sid
+            while cur is not None and cur in nodes and len(seen) < 200:
+                seen.add(nodes[cur][0])
+                cur = nodes[cur][1]
+            for s in seen:
+                anywhere[s] = anywhere.get(s, 0) + 1
+    ms = (t1 - t0) / 1000.0
+    per = ms / n_samples if n_samples else 0.0
+
+    def topn(d: Mapping[str, float], scale: float) -> list[list[Any]]:
+        return [[k, round(v * scale, 1)] for k, v in sorted(d.items(), key=lambda kv: -kv[1])[:top]]
+
+    n_long = sum(1 for e in tasks if e.get("dur", 0) >= 50_000)
+    return {"longest_task_ms": round(ms, 1),
+            # the thread's CPU time in it: much less than its length = the thread waited (for
+            # the CPU on a starved machine, or in a blocking call)
+            "longest_task_thread_ms": round(t["tdur"] / 1000.0, 1) if "tdur" in t else None,
+            "tasks_over_50_ms": n_long,
+            "events_self_ms": topn(self_us, 1e-3), "js_samples": n_samples,
+            "js_self_ms": topn(leaf, per), "js_on_stack_ms": topn(anywhere, per)}  # fmt: skip
+
+
+def _raw_reads(raw: list[tuple[float, str, float]], ticks: list[float],
+               names: list[str]) -> list[tuple[float, str, float | None]]:  # fmt: skip
+    """A protocol-level reader's windows sampled at ``ticks``: the last that had arrived by
+    then, per walker in ``names``."""
+    out = []
+    for t in ticks:
+        for name in names:
+            arrived = [v for g, n, v in raw if n == name and g <= t]
+            out.append((t, name, arrived[-1] if arrived else None))
+    return out
+
+
 def run_bench(walkers: int, browsers: int, seconds: float, settle_s: float = 8.0, seed: int = 1,
-              server_env: dict[str, str] | None = None) -> dict[str, Any]:  # fmt: skip
+              server_env: dict[str, str] | None = None, readers_only: bool = False,
+              trace_dir: Path | None = None) -> dict[str, Any]:  # fmt: skip
+    """With ``readers_only``, the ``browsers`` caregivers are protocol-level readers
+    (:func:`_raw_reader`, each following its first walker), no browser: what the server and
+    relay do under that many caregivers. With ``trace_dir``, each browser's DevTools trace of
+    the streaming time is written there (browser<k>.json) and summed up (:func:`trace_summary`)."""
     from playwright.sync_api import sync_playwright
 
     from estimator.sim.building import demo_building
@@ -377,11 +531,13 @@ def run_bench(walkers: int, browsers: int, seconds: float, settle_s: float = 8.0
 
                 results.extend(asyncio.run(go()))
 
-            with sync_playwright() as pw:
-                pages, mains = [], []
-                for k, user in enumerate(world["carers"]):
+            with contextlib.nullcontext(None) if readers_only else sync_playwright() as pw:
+                pages, mains, launched = [], [], []
+                for k, user in enumerate(world["carers"] if pw is not None else []):
+                    assert pw is not None
                     known = set(_chromium_procs())
                     b = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+                    launched.append(b)
                     mains += [top for pid, (top, _, _) in _chromium_procs().items()
                               if pid == top and pid not in known][:1]  # fmt: skip
                     page = b.new_context(viewport={"width": 1600, "height": 900}).new_page()
@@ -392,15 +548,24 @@ def run_bench(walkers: int, browsers: int, seconds: float, settle_s: float = 8.0
                     # took minutes: the browsers at the default priority, the rest raised)
                     _login(page, base, user, world["names"][k])
                     pages.append(page)
-                print(f"streaming: server pid {proc.pid}, {walkers} walkers, {browsers} browsers",
-                      file=sys.stderr, flush=True)  # fmt: skip
+                print(f"streaming: server pid {proc.pid}, {walkers} walkers, {browsers} "
+                      f"{'readers' if readers_only else 'browsers'}", file=sys.stderr,
+                      flush=True)  # fmt: skip
                 _share_priority(_chromium_procs())
-                raw: list[tuple[float, str, float]] = []
+                # one reader of the first caregiver's view beside the browsers, or (readers
+                # only) one for each caregiver, following its first walker as its browser would
+                n_raw = browsers if readers_only else 1
+                raws: list[list[tuple[float, str, float]]] = [[] for _ in range(n_raw)]
                 stop_raw = threading.Event()
-                reader = threading.Thread(target=_raw_reader, daemon=True, args=(
-                    f"ws://127.0.0.1:{port}/dashboard", _token(base, world["carers"][0]),
-                    stop_raw, raw))  # fmt: skip
-                reader.start()
+                for k in range(n_raw):
+                    threading.Thread(target=_raw_reader, daemon=True, args=(
+                        f"ws://127.0.0.1:{port}/dashboard", _token(base, world["carers"][k]),
+                        stop_raw, raws[k], world["names"][k] if readers_only else None),
+                    ).start()  # fmt: skip
+                if trace_dir is not None:
+                    trace_dir.mkdir(parents=True, exist_ok=True)
+                    for b, page in zip(launched, pages, strict=True):
+                        b.start_tracing(page=page, categories=TRACE_CATEGORIES)
                 cpu0, mcpu0, bcpu0 = _cpu_s(proc.pid), _machine_busy_s(), _chromium_procs()
                 frames0 = [int(page.evaluate("window.__frames")) for page in pages]
                 for page in pages:
@@ -411,12 +576,14 @@ def run_bench(walkers: int, browsers: int, seconds: float, settle_s: float = 8.0
                 streamer.start()
                 reads: list[list[tuple[float, str, float | None]]] = [[] for _ in pages]
                 read_ms: list[float] = []
+                tick_unix_s: list[float] = []
                 next_t = t0 + 1.0
                 while streamer.is_alive():
                     time.sleep(max(0.0, next_t - time.monotonic()))
                     next_t += 1.0
                     if time.monotonic() - t0 < settle_s:
                         continue
+                    tick_unix_s.append(time.time())
                     for k, page in enumerate(pages):
                         r0 = time.monotonic()
                         now_s, text = page.evaluate("() => [Date.now() / 1000, "
@@ -441,10 +608,17 @@ def run_bench(walkers: int, browsers: int, seconds: float, settle_s: float = 8.0
                 longs = [[d / 1000.0 for t, d in page.evaluate("window.__longTasks") if t >= t_0]
                          for page, t_0 in zip(pages, long0, strict=True)]  # fmt: skip
                 stop_raw.set()
-                ticks = [r[0] for r in reads[0][:: max(1, len(world["names"][0::browsers]))]]
+                ticks = ([r[0] for r in reads[0][:: max(1, len(world["names"][0::browsers]))]]
+                         if pages else tick_unix_s)  # fmt: skip
                 cpu = _cpu_s(proc.pid) - cpu0
                 mcpu = _machine_busy_s() - mcpu0
                 bcpu = _browser_cpu(bcpu0, _chromium_procs(), mains)
+                traces = []  # (after the CPU readings: stopping a trace takes a while)
+                if trace_dir is not None:
+                    for k, b in enumerate(launched):
+                        raw_trace = b.stop_tracing()
+                        (trace_dir / f"browser{k}.json").write_bytes(raw_trace)
+                        traces.append(trace_summary(json.loads(raw_trace)))
                 streamer.join(60)
                 # the canvas's drawing-buffer pixels per CSS pixel at the end (viser lowers it
                 # from devicePixelRatio while frames come slowly)
@@ -472,19 +646,24 @@ def run_bench(walkers: int, browsers: int, seconds: float, settle_s: float = 8.0
                             "long_task_max_s": round(max(longs[k], default=0.0), 3),
                             "gpu_cpu_ms_per_frame": round(1000.0 * bcpu[k].get("gpu-process", 0.0)
                                                           / max(frames[k], 1), 1)
-                            if k < len(bcpu) else None})  # fmt: skip
-    # The protocol-level reader, sampled at the first browser's read times: the last window
-    # that had arrived by then, per walker of caregiver 0.
-    raw_reads = []
-    for t in ticks:
-        for name in world["names"][0::browsers]:
-            arrived = [v for g, n, v in raw if n == name and g <= t]
-            raw_reads.append((t, name, arrived[-1] if arrived else None))
-    relay = {"caregiver": world["carers"][0] + " (no browser)", "follows": "-",
-             **_lag_stats(raw_reads, published)}  # fmt: skip
+                            if k < len(bcpu) else None,
+                            **({"trace": traces[k]} if k < len(traces) else {})})  # fmt: skip
+    # The protocol-level readers, sampled at the first browser's read times (readers only:
+    # once a second): the last window that had arrived by then, per walker of its caregiver.
+    relay: dict[str, Any] | None = None
+    if readers_only:
+        per_browser = [{"caregiver": world["carers"][k] + " (reader)",
+                        "follows": world["names"][k],
+                        **_lag_stats(_raw_reads(raws[k], ticks, world["names"][k::browsers]),
+                                     published)} for k in range(browsers)]  # fmt: skip
+    else:
+        relay = {"caregiver": world["carers"][0] + " (no browser)", "follows": "-",
+                 **_lag_stats(_raw_reads(raws[0], ticks, world["names"][0::browsers]),
+                              published)}  # fmt: skip
     lat = np.asarray(latencies) if latencies else np.asarray([np.nan])
     return {
         "walkers": walkers, "browsers": browsers, "seconds": seconds, "wall_s": round(wall, 1),
+        "readers_only": readers_only,
         "server_env": server_env or {},
         "p50_latency_ms": round(float(np.percentile(lat, 50)), 2),
         "p99_latency_ms": round(float(np.percentile(lat, 99)), 2),
@@ -537,8 +716,9 @@ def _browser_ok(b: dict[str, Any]) -> bool:
 
 
 def report_lines(r: dict[str, Any]) -> list[str]:
+    who = "protocol-level readers (no browser)" if r.get("readers_only") else "browsers"
     lines = [
-        f"{r['walkers']} walkers streaming, {r['browsers']} caregiver browsers, "
+        f"{r['walkers']} walkers streaming, {r['browsers']} caregiver {who}, "
         f"{r['seconds']:g} s of walking ({r['wall_s']} s wall)",
         f"ingest: p50 {r['p50_latency_ms']} ms, p99 {r['p99_latency_ms']} ms, lost "
         f"{r['lost_samples']}, failed devices {r['failed_devices']} "
@@ -549,7 +729,7 @@ def report_lines(r: dict[str, Any]) -> list[str]:
         " browser    follows      reads  missing  p50 lag s  p95 lag s  max lag s  "
         f"bar (<= {BAR_LAG_S:g} s)  CPU % (gpu, renderer)",
     ]
-    for b in [*r["per_browser"], r["relay"]]:
+    for b in [*r["per_browser"], *([r["relay"]] if r.get("relay") else [])]:
         c = b.get("cpu_percent") or {}
         cpu = (f"  {c['total']:>5.1f} ({c.get('gpu-process', 0.0):.1f}, "
                f"{c.get('renderer', 0.0):.1f})" if c else "")  # fmt: skip
@@ -564,6 +744,8 @@ def report_lines(r: dict[str, Any]) -> list[str]:
         if b.get("long_tasks") is not None:
             cpu += (f"  main-thread tasks >= 50 ms: {b['long_tasks']}, {b['long_task_s']:.1f} s, "
                     f"longest {b['long_task_max_s']:.2f} s")  # fmt: skip
+        if b.get("trace", {}).get("longest_task_ms") is not None:
+            cpu += f"  traced longest task {b['trace']['longest_task_ms'] / 1000:.2f} s"
         lines.append(f" {b['caregiver']:<10} {b['follows']:<11} {b['reads']:>6} {b['missing']:>8} "
                      f"{b['p50_lag_s']:>10.2f} {b['p95_lag_s']:>10.2f} {b['max_lag_s']:>10.2f}  "
                      f"{'holds' if _browser_ok(b) else 'FAILS':<13}{cpu}")  # fmt: skip
@@ -622,6 +804,20 @@ def main(argv: list[str] | None = None) -> int:
         help="the dashboard's trail spacing per run, comma-separated, paired with "
         "--frame-hz (default: the server's own)",
     )
+    ap.add_argument(
+        "--readers-only",
+        action="store_true",
+        help="the caregivers as protocol-level readers (websocket clients, each "
+        "following its first walker, no rendering) instead of browsers",
+    )
+    ap.add_argument(
+        "--trace",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="write each browser's DevTools trace of the streaming time to DIR "
+        "and report what its longest main-thread task did",
+    )
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--write-docs", type=Path, default=None)
     args = ap.parse_args(argv)
@@ -639,7 +835,15 @@ def main(argv: list[str] | None = None) -> int:
             env["LODESTONE_DASHBOARD_FRAME_HZ"] = str(float(hz[i]))
         if step:
             env["LODESTONE_DASHBOARD_TRAIL_STEP_M"] = str(float(step[i]))
-        r = run_bench(args.walkers, args.browsers, args.seconds, args.settle, server_env=env)
+        r = run_bench(
+            args.walkers,
+            args.browsers,
+            args.seconds,
+            args.settle,
+            server_env=env,
+            readers_only=args.readers_only,
+            trace_dir=args.trace,
+        )
         runs.append(r)
         if args.json:
             print(json.dumps(r), flush=True)
