@@ -185,6 +185,72 @@ def shot(page: Any, name: str, panel_at: str | None = None) -> Path:
     return path
 
 
+# The labels the page's scene holds (viser's scene tree, visible ones), and how many glyphs the
+# label renderer's glyph meshes drew at their last frame (hooked on each mesh's onAfterRender;
+# viser swaps a glyph mesh's geometry, not the mesh, when its labels change). viser draws labels
+# in WebGL (signed-distance glyph atlases, rasterized over several frames within a budget), so
+# they are not in the DOM and can lag the text panel by seconds on a loaded software renderer.
+_LABELS_DRAWN = """() => {
+  const tree = window.__viserSceneTree, m = window.__viserMutable;
+  if (!tree || !m || !m.scene) return null;
+  const labels = [];
+  for (const [name, node] of Object.entries(tree.getState())) {
+    const msg = node && node.message;
+    if (msg && msg.type === 'LabelMessage' && node.effectiveVisibility !== false)
+      labels.push([name, String(msg.props.text)]);
+  }
+  let drawn = 0;
+  m.scene.traverse((o) => {
+    if (!o.isMesh || !o.material || !o.material.uniforms || !o.material.uniforms.uAtlas) return;
+    if (!o.__lodestoneHooked) {
+      o.__lodestoneHooked = true;
+      o.__lodestoneDrawn = 0;
+      const after = o.onAfterRender;
+      o.onAfterRender = function (r, s, c, geometry) {
+        this.__lodestoneDrawn = geometry.instanceCount;
+        return after.apply(this, arguments);
+      };
+    }
+    drawn += o.geometry.instanceCount > 0 ? o.__lodestoneDrawn : 0;
+  });
+  if (m.requestRender) m.requestRender();
+  return {labels, drawn};
+}"""
+
+
+def wait_labels_drawn(page: Any, under: str, text_starts: tuple[str, ...] = (),
+                      timeout_s: float = 60.0) -> list[str]:  # fmt: skip
+    """Wait until the page has drawn its scene's labels: at least one label under the scene
+    path ``under`` (e.g. the floor's node labels), one starting with each of ``text_starts``,
+    and every glyph of every visible label drawn at the glyph meshes' last frame; the labels'
+    texts. Fails with what the page holds and drew if not within ``timeout_s`` (60 s: on this
+    2-core machine under load a software frame takes 0.3-3 s and glyphs stream in over frames).
+    A screenshot taken after this shows the labels."""
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    state: Any = None
+    need = 0
+    while time.monotonic() < deadline:
+        state = page.evaluate(_LABELS_DRAWN)
+        if state is not None:
+            texts = [t for _, t in state["labels"]]
+            need = sum(1 for t in texts for ch in t if ch.strip())  # non-blank graphemes
+            if (any(name.startswith(under) for name, _ in state["labels"])
+                    and all(any(t.startswith(p) for t in texts) for p in text_starts)
+                    and 0 < need <= state["drawn"]):  # fmt: skip
+                return texts
+        time.sleep(0.3)
+    if state is None:
+        raise AssertionError(f"the page's scene never appeared within {timeout_s:g} s")
+    raise AssertionError(
+        f"labels not drawn within {timeout_s:g} s: the scene holds {len(state['labels'])} "
+        f"({sum(1 for n, _ in state['labels'] if n.startswith(under))} under {under!r}, "
+        f"wanted texts starting {list(text_starts)}), {state['drawn']} of their {need} glyphs "
+        f"drawn at the last frame; labels: {state['labels'][:12]}"
+    )
+
+
 def wait_text(page: Any, pattern: str, timeout_s: float = 30.0) -> re.Match[str]:
     """Wait until the page's text matches ``pattern``; the match (or fail with the text).
 
@@ -256,5 +322,6 @@ def open_tab(page: Any, name: str) -> None:
 __all__ = ["CHROMIUM", "CHROMIUM_ARGS", "math", "db_session", "dismiss_notices", "running_server",
            "launched_browser", "new_page",
            "need_chromium", "make_dash_world", "stream", "stream_in_background", "login", "shot",
-           "wait_text", "wait_click_ready", "field", "fill", "choose", "click_floor", "open_tab",
+           "wait_text", "wait_labels_drawn", "wait_click_ready", "field", "fill", "choose",
+           "click_floor", "open_tab",
            "DashWorld", "Server"]  # fmt: skip

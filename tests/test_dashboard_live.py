@@ -26,6 +26,7 @@ from tests.dashboard_support import (
     shot,
     stream,
     stream_in_background,
+    wait_labels_drawn,
     wait_text,
 )
 
@@ -160,7 +161,9 @@ def test_caregiver_sees_their_walker_move_live(env: tuple[Server, DashWorld], br
     assert len(xy_of(first)) == 2 and xy_of(moved) != xy_of(first), (
         f"the position did not change: {first!r} -> {moved!r}"
     )
-    time.sleep(2.0)
+    # The node labels and Ada's own are WebGL glyphs drawn over frames, not page text: under
+    # load the screenshot was taken before them and showed none (and nothing noticed).
+    wait_labels_drawn(page, "/floor/nodes/", ("Walker Ada ·",))
     shot(page, "caregiver-live")
     # Bob, another caregiver, sees nothing of Walker Ada while she streams.
     other = new_page(browser)
