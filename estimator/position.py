@@ -187,6 +187,16 @@ class PositionFilter:
             out += self.e
         return out
 
+    def rotate_velocity_bias(self, angle_rad: float) -> None:
+        """Turn the horizontal velocity bias (and its covariance) by ``angle_rad`` about z: a
+        bias that is mostly a heading error's, ψ J v, turns with the walking direction v."""
+        c, s = math.cos(angle_rad), math.sin(angle_rad)
+        bx, by = float(self.x[0, 1]), float(self.x[1, 1])
+        self.x[0, 1], self.x[1, 1] = c * bx - s * by, s * bx + c * by
+        T = np.eye(self.C.shape[0])
+        T[1, 1], T[1, 3], T[3, 1], T[3, 3] = c, -s, s, c  # C's order: d_x, b_x, d_y, b_y, …
+        self.C = T @ self.C @ T.T
+
     @property
     def velocity_bias_mps(self) -> FloatArray:
         out: FloatArray = self.x[:, 1].copy()

@@ -149,6 +149,7 @@ class FusedEstimator:
         self._recent: deque[tuple[float, FloatArray, float]] = deque()  # (d, B_floor, S)
         self._acquire: list[tuple[FloatArray, FloatArray, float]] = []  # (imu xy, map xy, d)
         self._track_yaw = 0.0  # the IMU track's yaw error as the matches show it, rad
+        self._bias_heading = math.nan  # the walk's direction the velocity bias was last turned to
         self._scale = 1.0  # the IMU's distance scale as the matches show it
         self._dm = 0.0  # distance fed to the matcher (the IMU's arc times the scale), m
         self._dm_d = math.nan  # IMU arc at the last MTS sample, m
@@ -472,6 +473,8 @@ class FusedEstimator:
             self._dm = d
         self._dm_d = d
         dm = self._dm
+        if self.filter is not None:
+            self._turn_velocity_bias()
         if self.filter is not None and not self.matcher.searching_locally(dm):
             self._sync()
             if 3.0 * self.filter.position_std_m <= st.matcher.search_margin_m:
@@ -906,6 +909,27 @@ class FusedEstimator:
         f = float(np.clip((d - a.arc_m) / max(b.arc_m - a.arc_m, 1e-9), 0.0, 1.0))
         out: FloatArray = a.xy_m + f * (b.xy_m - a.xy_m)
         return out
+
+    def _turn_velocity_bias(self) -> None:
+        """Turn the filter's floor-frame velocity bias with the walk (``turn_velocity_bias``),
+        at an MTS sample: by the change of the IMU track's direction over its last 1.2 m (at
+        the sample's arc) since the bias was last turned, once that exceeds 1° (the rows up to
+        the sample predicted with the bias as it was); held while that stride is under 0.5 m."""
+        assert self.filter is not None
+        d = self._dm_d
+        if not self.settings.turn_velocity_bias or not math.isfinite(d) or len(self._anchors) < 2:
+            return
+        v = self._imu_xy_at(d) - self._imu_xy_at(d - 1.2)
+        if float(np.hypot(*v)) < 0.5:
+            return
+        heading = math.atan2(float(v[1]), float(v[0]))
+        if math.isfinite(self._bias_heading):
+            turn = _wrap(heading - self._bias_heading)
+            if abs(turn) < math.radians(1.0):
+                return
+            self._sync()
+            self.filter.rotate_velocity_bias(turn)
+        self._bias_heading = heading
 
     def _emit_until(self, t_end: float) -> list[_Emitted]:
         """The buffered IMU rows with t ≤ t_end, the filter predicted to each (assembled into

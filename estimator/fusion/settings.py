@@ -151,6 +151,16 @@ class FusionSettings:
     (the guidance suite's 18 walks), 30 -> 20 m: mean error 0.59 -> 0.33 m (turn-back walks
     2.28 -> 0.48 m), footfalls over 2 std 4.5 -> 1.2 %, turns guided 53 -> 53 of 58 (15 m: 51),
     walks meeting every bar 15 -> 16 of 18 (15 m: 14)."""
+    turn_velocity_bias: bool = True
+    """Turn the position filter's learnt velocity bias (Table 2's ḋ_b, floor frame) with the
+    walking direction (``FusedEstimator._turn_velocity_bias``): what the matches teach it is
+    mostly the IMU track's heading error ψ J v (``PositionFilterSettings.bias_relative_noise_pm``),
+    which turns with v, so a bias kept in the floor frame is right on one leg and wrong on the
+    next one (after a 90° corner it points across the route). On the tuning seeds 7000+
+    (bench/fusion_error_budget.py, fused mean error R1/R2/R3): 0.134/0.132/0.148 ->
+    0.130/0.129/0.145 m, R2's across-route bias 0.040 -> 0.028 m left; the sim suite
+    (``lodestone evaluate --suite sim``): 0.157/0.163/0.161 -> 0.150/0.158/0.163 m (IMU only
+    unchanged); the guidance suite's route walks all guided either way."""
     corner_place: bool = True
     """A match near a corner places the body on the circle the matcher rounds the corner on
     (``MapMatcher.rounded_place``, ``MatcherSettings.corner_radius_m``), not on the map's line:

@@ -50,6 +50,7 @@ def snapshot_state(est: FusedEstimator, with_map: bool = True) -> bytes:
         "run": None if est._run is None else [est._run[0], est._run_t_end],
         "arc": est._arc, "yaw_corr": est._yaw_corr, "f_t": est._f_t,
         "track_yaw": est._track_yaw, "matched_pending": est._matched_pending,
+        "bias_heading": est._bias_heading,
         "relock_at_m": est._relock_at_m, "fused_at_m": est._fused_at_m,
         "scale": est._scale, "dm": est._dm, "dm_d": est._dm_d,
         "counts": est._counts,
@@ -196,6 +197,7 @@ def restore_state(
     obj._track = deque((i_.copy(), m_.copy(), float(d)) for i_, m_, d in zip(
         z["track_imu"], z["track_map"], z["track_d"], strict=True))  # fmt: skip
     obj._track_yaw = float(meta["track_yaw"])
+    obj._bias_heading = float(meta.get("bias_heading", math.nan))
     obj._scale = float(meta.get("scale", 1.0))
     obj._dm = float(meta.get("dm", obj._arc))
     obj._dm_d = float(meta.get("dm_d", math.nan))
