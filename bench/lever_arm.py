@@ -68,14 +68,19 @@ def _cell(r: dict[str, Any]) -> str:
     return f"{fig}; arm {r['arm_m']} m over {r['rest_s']} s"
 
 
+def lever_arm_pair(overrides: list[str]) -> tuple[EstimatorSettings, EstimatorSettings]:
+    """The defaults with ``--set`` overrides, with ``zupt.lever_arm`` off and on."""
+    base = with_overrides(EstimatorSettings(), overrides)
+    return (base.with_(zupt=replace(base.zupt, lever_arm=False)),
+            base.with_(zupt=replace(base.zupt, lever_arm=True)))  # fmt: skip
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--set", action="append", default=[], metavar="stage.field=VALUE")
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
-    base = with_overrides(EstimatorSettings(), args.set)
-    off = base.with_(zupt=replace(base.zupt, lever_arm=False))
-    on = base.with_(zupt=replace(base.zupt, lever_arm=True))
+    off, on = lever_arm_pair(args.set)
     out: dict[str, Any] = {}
     for shared in FOOT_IMU_RECORDINGS:
         if not shared.available():

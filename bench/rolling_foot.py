@@ -37,7 +37,7 @@ if str(_ROOT) not in sys.path:
     sys.path.insert(0, str(_ROOT))
 
 from app.evaluation import truth_positions  # noqa: E402
-from bench.bias_sensitivity import with_overrides  # noqa: E402
+from bench.lever_arm import lever_arm_pair  # noqa: E402
 from estimator import Estimator, EstimatorSettings  # noqa: E402
 from estimator import kernel as K  # noqa: E402, N812
 from estimator.evaluate import errors_against_footfalls  # noqa: E402
@@ -134,9 +134,7 @@ def main() -> int:
     p.add_argument("--set", action="append", default=[], metavar="stage.field=VALUE")
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
-    base = with_overrides(EstimatorSettings(), args.set)
-    off = base.with_(zupt=replace(base.zupt, lever_arm=False))
-    on = base.with_(zupt=replace(base.zupt, lever_arm=True))
+    off, on = lever_arm_pair(args.set)
     out: dict[str, Any] = {}
 
     def show(name: str, rows: dict[str, Any]) -> None:

@@ -31,13 +31,7 @@ SNAPSHOT_FORMAT = "lodestone-fused-snapshot/1"
 
 
 def snapshot_state(est: FusedEstimator, with_map: bool = True) -> bytes:
-    """The whole state as named numeric arrays (format :data:`SNAPSHOT_FORMAT`) in the
-    uncompressed container of :mod:`estimator.snapshot_io`: the scalars and settings as
-    JSON in the array ``meta``, the inner estimator's own snapshot as bytes in ``imu``.
-    Nothing in it is executable (numeric dtypes only; ``restore`` also reads the ``.npz``
-    archives written before, with ``allow_pickle=False``). ``with_map=False`` leaves the map
-    out (the service keeps it in its database): ``restore`` must then be given it, and
-    checks it against the fingerprint kept here."""
+    """:meth:`FusedEstimator.snapshot` (its docstring tells the layout)."""
     a: dict[str, Any] = {}
     mt = est.matcher
     meta: dict[str, Any] = {
