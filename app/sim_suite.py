@@ -305,10 +305,11 @@ def format_sim(runs: list[SimRun], table: list[tuple[str, list[float]]]) -> str:
                      f"{100 * r.uncertain_share:5.0f}% {r.fused:6d}")  # fmt: skip
     if table:
         routes = list(dict.fromkeys(r.route for r in runs))
+        width = max([len("variant")] + [len(label) for label, _ in table])  # keeps columns
         lines += ["", "Ablation (thesis Table 5, then each improvement): mean error per route, m",
-                  f"{'variant':44s} " + " ".join(f"{x:>7s}" for x in routes)]  # fmt: skip
+                  f"{'variant':{width}s} " + " ".join(f"{x:>7s}" for x in routes)]  # fmt: skip
         for label, vals in table:
-            lines.append(f"{label:44s} " + " ".join(f"{v:7.3f}" for v in vals))
+            lines.append(f"{label:{width}s} " + " ".join(f"{v:7.3f}" for v in vals))
     lines += [
         "",
         "Error: horizontal distance to the true foot position at every footfall, floor "
