@@ -1,6 +1,6 @@
 """Where a closed walk's loop-closure error comes from: vertical, heading, stride by stride.
 
-    .venv/bin/python bench/loop_breakdown.py [--json] [names ...]
+    .venv/bin/python bench/loop_breakdown.py [--set stage.field=VALUE ...] [--json] [names ...]
 
 Not a speed benchmark and no setting is fitted: for x-io's ``short_walk`` and ``long_walk``
 (closed loops, no footprints) the default estimator's end-to-start offset is split into its
@@ -23,6 +23,7 @@ warm-up the accelerometer's mean direction in the sensor frame hardly turns, and
 a bias that is right says the same; a bias wrong by b about a horizontal axis says it turns by
 b·T. The walk is rerun with the whole bias of the standing before the first step, of the
 standing after the last one, and linear between them. docs/estimator.md, known shortfalls.
+With ``--set`` (as in ``bench/bias_sensitivity.py``) every run is of the defaults so changed.
 """
 
 from __future__ import annotations
@@ -45,6 +46,7 @@ _ROOT = _HERE.parent
 if str(_ROOT) not in sys.path:
     sys.path.insert(0, str(_ROOT))
 
+from bench.bias_sensitivity import with_overrides  # noqa: E402
 from estimator import Estimator, EstimatorSettings  # noqa: E402
 from estimator.evaluate import loop_closure_m  # noqa: E402
 from estimator.quaternion import qmatrix  # noqa: E402
@@ -67,9 +69,10 @@ def _best(grid: np.ndarray, f: Any) -> tuple[float, float]:
     return float(grid[k]), float(e[k])
 
 
-def breakdown(rec: Recording) -> dict[str, Any]:
+def breakdown(rec: Recording, settings: EstimatorSettings | None = None) -> dict[str, Any]:
+    settings = settings or EstimatorSettings()
     s = rec.samples
-    est = Estimator(EstimatorSettings())
+    est = Estimator(settings)
     poses = est.run(s)
     assert est.calibration is not None
     p = poses.position_m
@@ -115,11 +118,11 @@ def breakdown(rec: Recording) -> dict[str, Any]:
         dv = float((s.gyro_radps[stand].mean(axis=0) - cal.gyro_bias_radps) @ up)
         gyro = s.gyro_radps.copy()
         gyro[ts > warm] -= dv * up
-        again = Estimator(EstimatorSettings()).run(replace(s, gyro_radps=gyro))
+        again = Estimator(settings).run(replace(s, gyro_radps=gyro))
         rerun = {"vertical_change_radps": dv, "loop_closure_m": loop_closure_m(again.position_m)}
     end = p[-1] - p[0]
     last_step = float(ts[np.flatnonzero(st == 0)[-1]])
-    bias_check = _bias_check(rec, cal.gyro_bias_radps, stand, ts, last_step)
+    bias_check = _bias_check(rec, cal.gyro_bias_radps, stand, ts, last_step, settings)
     return {
         "loop_closure_m": loop_closure_m(p),
         "end_minus_start_m": end.round(4).tolist(),
@@ -166,7 +169,12 @@ def _gravity_turn_deg(s: Any, span: slice, bias: np.ndarray) -> tuple[float, flo
 
 
 def _bias_check(
-    rec: Recording, warm_bias: np.ndarray, stand: np.ndarray, ts: np.ndarray, last_step: float
+    rec: Recording,
+    warm_bias: np.ndarray,
+    stand: np.ndarray,
+    ts: np.ndarray,
+    last_step: float,
+    settings: EstimatorSettings,
 ) -> dict[str, Any] | None:
     """The warm-up's whole gyro bias (all three axes) against the standing foot's: gravity's
     turn over the standing rows after the warm-up with each, and the walk rerun with the bias
@@ -191,7 +199,7 @@ def _bias_check(
         gyro = s.gyro_radps.copy()
         late = ts > warm
         gyro[late] -= bias_at[late] - warm_bias
-        poses = Estimator(EstimatorSettings()).run(replace(s, gyro_radps=gyro))
+        poses = Estimator(settings).run(replace(s, gyro_radps=gyro))
         end = poses.position_m[-1] - poses.position_m[0]
         return {"loop_closure_m": loop_closure_m(poses.position_m),
                 "end_minus_start_m": end.round(4).tolist()}  # fmt: skip
@@ -217,15 +225,17 @@ def _bias_check(
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--json", action="store_true")
+    p.add_argument("--set", action="append", default=[], metavar="stage.field=VALUE")
     p.add_argument("names", nargs="*", default=["short_walk", "long_walk"])
     args = p.parse_args()
+    settings = with_overrides(EstimatorSettings(), args.set)
     recs = {r.name: r for r in FOOT_IMU_RECORDINGS}
     report = {}
     for name in args.names:
         if not recs[name].available():
             print(f"SKIPPED {name}: not found at {recs[name].path()}", file=sys.stderr)
             continue
-        report[name] = breakdown(recs[name].load())
+        report[name] = breakdown(recs[name].load(), settings)
     if args.json:
         print(json.dumps(report, indent=2))
         return 0

@@ -103,7 +103,8 @@ P_LEVER_MIN_S = 56
 P_LEVER_RIDGE = 57
 P_LEVER_MAX = 58
 P_MAX_PEAK_FRAC = 59
-N_PAR = 60
+P_LEVER_MIN_RATE = 60
+N_PAR = 61
 
 # Indices into the scalar state ``sc``.
 S_T_PREV = 0
@@ -710,6 +711,7 @@ def _lever_accumulate(
     g: float,
     dt: float,
     raw: bool,
+    min_rate: float,
 ) -> None:
     """Gather the rolling foot's lever arm from the rows at rest (ours).
 
@@ -717,7 +719,8 @@ def _lever_accumulate(
     foot rolls over its heel and its toes, and a sensor at r from the point it rolls about
     (sensor frame) accelerates at ω̇ × r + ω × (ω × r) = ([ω̇]× + [ω]×²) r, what the
     accelerometer reads less gravity. Over consecutive rest rows (``raw``; ω̇ from their two
-    rates, the rest at their midpoint) the normal equations of that linear fit are summed.
+    rates, the rest at their midpoint) turning at ``min_rate`` (rad/s) or more, the normal
+    equations of that linear fit are summed; ``S_LV_TIME`` counts every pair of rest rows.
     """
     r2x = 2.0 * (q[1] * q[3] - q[0] * q[2])  # third row of R (Eq. 8): the floor's up, sensor frame
     r2y = 2.0 * (q[2] * q[3] + q[0] * q[1])
@@ -726,6 +729,7 @@ def _lever_accumulate(
     fy = a[1] - g * r2y
     fz = a[2] - g * r2z
     if raw and sc[S_LV_PREV_RAW] > 0.5 and dt > 0.0:
+        sc[S_LV_TIME] += dt
         dx = (wi[0] - wp[0]) / dt
         dy = (wi[1] - wp[1]) / dt
         dz = (wi[2] - wp[2]) / dt
@@ -733,30 +737,31 @@ def _lever_accumulate(
         my = 0.5 * (wi[1] + wp[1])
         mz = 0.5 * (wi[2] + wp[2])
         m2 = mx * mx + my * my + mz * mz
-        # M = [ω̇]× + ω ωᵀ − |ω|² I
-        m00 = mx * mx - m2
-        m01 = mx * my - dz
-        m02 = mx * mz + dy
-        m10 = my * mx + dz
-        m11 = my * my - m2
-        m12 = my * mz - dx
-        m20 = mz * mx - dy
-        m21 = mz * my + dx
-        m22 = mz * mz - m2
-        bx = 0.5 * (fx + sc[S_LV_FPREV])
-        by = 0.5 * (fy + sc[S_LV_FPREV + 1])
-        bz = 0.5 * (fz + sc[S_LV_FPREV + 2])
-        n = S_LV_N
-        sc[n] += m00 * m00 + m10 * m10 + m20 * m20
-        sc[n + 1] += m00 * m01 + m10 * m11 + m20 * m21
-        sc[n + 2] += m00 * m02 + m10 * m12 + m20 * m22
-        sc[n + 3] += m01 * m01 + m11 * m11 + m21 * m21
-        sc[n + 4] += m01 * m02 + m11 * m12 + m21 * m22
-        sc[n + 5] += m02 * m02 + m12 * m12 + m22 * m22
-        sc[S_LV_C] += m00 * bx + m10 * by + m20 * bz
-        sc[S_LV_C + 1] += m01 * bx + m11 * by + m21 * bz
-        sc[S_LV_C + 2] += m02 * bx + m12 * by + m22 * bz
-        sc[S_LV_TIME] += dt
+        # A foot that hardly turns tells nothing of r (ω × r ≈ 0) and its ω̇ is noise.
+        if m2 >= min_rate * min_rate:
+            # M = [ω̇]× + ω ωᵀ − |ω|² I
+            m00 = mx * mx - m2
+            m01 = mx * my - dz
+            m02 = mx * mz + dy
+            m10 = my * mx + dz
+            m11 = my * my - m2
+            m12 = my * mz - dx
+            m20 = mz * mx - dy
+            m21 = mz * my + dx
+            m22 = mz * mz - m2
+            bx = 0.5 * (fx + sc[S_LV_FPREV])
+            by = 0.5 * (fy + sc[S_LV_FPREV + 1])
+            bz = 0.5 * (fz + sc[S_LV_FPREV + 2])
+            n = S_LV_N
+            sc[n] += m00 * m00 + m10 * m10 + m20 * m20
+            sc[n + 1] += m00 * m01 + m10 * m11 + m20 * m21
+            sc[n + 2] += m00 * m02 + m10 * m12 + m20 * m22
+            sc[n + 3] += m01 * m01 + m11 * m11 + m21 * m21
+            sc[n + 4] += m01 * m02 + m11 * m12 + m21 * m22
+            sc[n + 5] += m02 * m02 + m12 * m12 + m22 * m22
+            sc[S_LV_C] += m00 * bx + m10 * by + m20 * bz
+            sc[S_LV_C + 1] += m01 * bx + m11 * by + m21 * bz
+            sc[S_LV_C + 2] += m02 * bx + m12 * by + m22 * bz
     sc[S_LV_FPREV] = fx
     sc[S_LV_FPREV + 1] = fy
     sc[S_LV_FPREV + 2] = fz
@@ -998,7 +1003,9 @@ def process(
             # Only rows of a confirmed stance (flat foot, heel-off: the roll over the toes that
             # the next swing starts from), not those still held in the swing (the heel strike's
             # impact and sole compression, which no fixed pivot explains).
-            _lever_accumulate(sc, w_p, w_i, acc[i], q, g, dt, raw and sc[S_IN_SWING] < 0.5)
+            _lever_accumulate(
+                sc, w_p, w_i, acc[i], q, g, dt, raw and sc[S_IN_SWING] < 0.5, par[P_LEVER_MIN_RATE]
+            )
         std0 = par[P_INITIAL_STD]
         frac = par[P_DRIFT_FRACTION]
 

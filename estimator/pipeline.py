@@ -116,6 +116,7 @@ def _params(s: EstimatorSettings, ring: int) -> FloatArray:
     par[K.P_LEVER_MIN_S] = s.zupt.lever_arm_min_s
     par[K.P_LEVER_RIDGE] = s.zupt.lever_arm_ridge
     par[K.P_LEVER_MAX] = s.zupt.lever_arm_max_m
+    par[K.P_LEVER_MIN_RATE] = s.zupt.lever_arm_min_rate_radps
     return par
 
 

@@ -218,14 +218,24 @@ class ZuptSettings:
     at the lift-off on the shared logs). r (sensor frame) is fitted to the acceleration of the
     confirmed stances' rows, ω̇ × r + ω × (ω × r), and each swing's Eq. 13b starts and ends at
     the sensor's velocity R (ω × r) instead of zero. Off by default: it lengthens the
-    SensorConnect strides (path 0.937/0.954/0.952/0.960/0.916 → 0.973/0.986/0.983/0.994/0.926 of
+    SensorConnect strides (path 0.937/0.954/0.952/0.960/0.916 → 0.968/0.982/0.980/0.991/0.924 of
     the footprints' on _31–_35) and lowers their mean error over the footfalls
-    (0.410/0.606/0.661/0.415/1.595 → 0.310/0.329/0.338/0.268/1.211 m) and the final error of
-    _34/_35 (2.65/2.96 → 2.07/2.70 %), but the final errors of _31/_32/_33 rise (0.48/0.34/0.09
-    → 1.45/0.44/0.41 %: _31's last U-turn no longer cancels the short strides' error) and
-    long_walk's loop (0.158 → 0.230 m); the simulated walker's foot does not roll, and there the
-    fit finds a spurious arm (noiseless R1/R3 0.08/0.04 → 0.15/0.16 %). See docs/estimator.md
-    and bench/lever_arm.py."""
+    (0.410/0.606/0.661/0.415/1.595 → 0.315/0.341/0.321/0.272/1.184 m) and the final error of
+    _34/_35 (2.65/2.96 → 2.10/2.65 %) and long_walk's loop (0.158 → 0.136 m), but the final
+    errors of _31/_32/_33 rise (0.48/0.34/0.09 → 1.28/0.44/0.29 %: _31's last U-turn no longer
+    cancels the short strides' error). On the simulated walker whose foot does not roll it finds
+    no arm (``lever_arm_min_rate_radps``) and changes nothing. See docs/estimator.md and
+    bench/lever_arm.py."""
+    lever_arm_min_rate_radps: float = 1.0
+    """With ``lever_arm``, rest rows turning slower than this (|ω| at their midpoint) are left
+    out of the fit, rad/s. A still foot says nothing of r (ω × r = 0) while its ω̇, a difference
+    of two noisy rates, is noise (0.2–1.7 rad/s² on the shared logs), which pulls r towards
+    zero: long_walk's 12 s of standing before its first step held the arm at 1–4 cm over its
+    first ten strides (5 cm after). And the lift's first rows of a foot that does not roll
+    (0.2–0.6 rad/s on the simulated walker) made a spurious 4–6 cm arm. Chosen on the simulated
+    tuning walks (seeds 7, 7001 gx5, 7002; R1–R3, bench/rolling_foot.py), where the rolling
+    foot's heel-off turns at 1.3–1.6 rad/s: 1.0 finds the true arm within 0.5 cm and none on the
+    foot that does not roll (0.3: 1 cm off in z and a 6 cm spurious arm; 2.0: no arm at all)."""
     lever_arm_min_s: float = 2.0
     """The fitted arm is used once this much rest time has gone into it, s (before: r = 0)."""
     lever_arm_ridge: float = 0.01

@@ -9,10 +9,13 @@ from dataclasses import replace
 import numpy as np
 
 from app.evaluation import evaluate_recording
-from estimator import EstimatorSettings
+from estimator import Estimator, EstimatorSettings
 from estimator import kernel as K  # noqa: N812 (the kernel's index constants read K.S_*)
 from estimator.pipeline import _params
 from estimator.quaternion import qfrom_rotvec, qmatrix, qmul
+from estimator.sim.building import demo_building
+from estimator.sim.gait import PROFILES, quat_matrix
+from estimator.sim.walk import simulate_walk
 from estimator.zupt import add_lever_velocity, correct_swing, lever_velocity
 from tests.conftest import shared_recording
 
@@ -73,7 +76,7 @@ def _fit(w: np.ndarray, q: np.ndarray, acc: np.ndarray, dt: float, par: np.ndarr
     sc = np.zeros(K.N_SC)
     for k in range(w.shape[0]):
         wp = w[k - 1] if k else w[k]
-        K._lever_accumulate(sc, wp, w[k], acc[k], q[k], G, dt, True)
+        K._lever_accumulate(sc, wp, w[k], acc[k], q[k], G, dt, True, par[K.P_LEVER_MIN_RATE])
     K._lever_solve(sc, par)
     return sc[K.S_LV_R : K.S_LV_R + 3].copy()
 
@@ -100,12 +103,53 @@ def test_no_arm_before_enough_rest_nor_one_longer_than_a_foot() -> None:
     np.testing.assert_array_equal(_fit(w, q, acc, dt, par), 0.0)
 
 
+def test_a_still_foot_does_not_pull_the_arm_in() -> None:
+    # 12 s of standing (gyro noise 3 mrad/s at 400 Hz: its ω̇ is noise of 1.5 rad/s², what the
+    # x-io logs show) before 6 s of rolling: the still rows say nothing of r but, fitted, pull
+    # it to a third of its length; left out (|ω| under lever_arm_min_rate_radps), they do not.
+    r = np.array([0.065, 0.02, -0.035])
+    dt = 0.0025
+    w, q, acc = _rolling_foot(r, dt, 2400)
+    rng = np.random.default_rng(1)
+    n0 = 4800
+    up = qmatrix(q[0]).T @ np.array([0.0, 0.0, G])
+    w = np.vstack([rng.normal(0.0, 0.003, (n0, 3)), w])
+    q = np.vstack([np.repeat(q[:1], n0, axis=0), q])
+    acc = np.vstack([up + rng.normal(0.0, 0.02, (n0, 3)), acc])
+    par = _params(EstimatorSettings(), 8)
+    assert par[K.P_LEVER_MIN_RATE] == 1.0
+    np.testing.assert_allclose(_fit(w, q, acc, dt, par), r, atol=3e-3)
+    par[K.P_LEVER_MIN_RATE] = 0.0
+    assert np.linalg.norm(_fit(w, q, acc, dt, par)) < 0.5 * np.linalg.norm(r)
+
+
+def test_a_simulated_foot_the_fit_finds_its_arm_or_none() -> None:
+    # Tuning seed 7 (the sim suite's trials use 1000+), 3DM-GX5-25 noise: the foot that rolls
+    # over its toes gets the simulated arm; the one that does not roll gets none, and the lever
+    # arm then changes nothing (before the fit left slow rows out it found a 4-6 cm arm there).
+    base = EstimatorSettings()
+    on = base.with_(zupt=replace(base.zupt, lever_arm=True))
+    for rolling in (True, False):
+        prof = replace(PROFILES["typical"], rolling_foot=rolling)
+        w = simulate_walk(demo_building(), "R2", prof, 7, "gx5")
+        est = Estimator(on)
+        poses = est.run(w.samples)
+        got = est._arrays["sc"][K.S_LV_R : K.S_LV_R + 3]
+        if rolling:
+            true = quat_matrix(w.plan.mount_q[None, :])[0].T @ np.asarray(prof.toe_lever_m)
+            np.testing.assert_allclose(got, true, atol=0.006)
+        else:
+            np.testing.assert_array_equal(got, 0.0)
+            off = Estimator(base).run(w.samples)
+            np.testing.assert_array_equal(poses.position_m, off.position_m)
+
+
 def test_rows_not_at_rest_do_not_enter_the_fit() -> None:
     dt = 0.002
     w, q, acc = _rolling_foot(np.array([0.065, 0.02, -0.035]), dt, 500)
     sc = np.zeros(K.N_SC)
     for k in range(1, w.shape[0]):
-        K._lever_accumulate(sc, w[k - 1], w[k], acc[k], q[k], G, dt, k % 2 == 0)
+        K._lever_accumulate(sc, w[k - 1], w[k], acc[k], q[k], G, dt, k % 2 == 0, 0.0)
     # Every pair of consecutive rows has one row in swing: nothing is gathered.
     assert sc[K.S_LV_TIME] == 0.0
     np.testing.assert_array_equal(sc[K.S_LV_N : K.S_LV_C + 3], 0.0)
