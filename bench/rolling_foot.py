@@ -1,7 +1,7 @@
 """The end of stance on the shared foot-IMU logs and on simulated walks, rolling foot off and on.
 
     .venv/bin/python bench/rolling_foot.py [--routes R1,R2,R3] [--seed 7] [--sensors prototype]
-        [--set stage.field=VALUE ...] [--json]
+        [--noiseless] [--set stage.field=VALUE ...] [--json]
 
 Not a speed benchmark; nothing is fitted. With the estimator's defaults (and ``--set``
 overrides, as in ``bench/bias_sensitivity.py``), for each log and each simulated walk
@@ -13,6 +13,7 @@ evaluation's alignment on the first five): the path ratio (estimated path throug
 over the true one), the per-stride length error (estimated − true, median and standard
 deviation, m), the mean and final error; and the lever arm the ``zupt.lever_arm`` fit finds
 (run with it on; sensor frame, m) against the simulated one (R_mountᵀ ``toe_lever_m``).
+``--noiseless`` simulates with ideal sensors (``simulate_walk(noiseless=True)``).
 """
 
 from __future__ import annotations
@@ -131,6 +132,7 @@ def main() -> int:
     p.add_argument("--seed", type=int, default=7)
     p.add_argument("--sensors", default="prototype")
     p.add_argument("--no-real", action="store_true")
+    p.add_argument("--noiseless", action="store_true")
     p.add_argument("--set", action="append", default=[], metavar="stage.field=VALUE")
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
@@ -167,7 +169,7 @@ def main() -> int:
         rows = {}
         for rolling in (False, True):
             prof = replace(PROFILES["typical"], rolling_foot=rolling)
-            w = simulate_walk(b, route, prof, args.seed, args.sensors)
+            w = simulate_walk(b, route, prof, args.seed, args.sensors, noiseless=args.noiseless)
             R_m = quat_matrix(w.plan.mount_q[None, :])[0]
             true_arm = R_m.T @ np.asarray(prof.toe_lever_m)
             for label, st in (("lever off", off), ("lever on", on)):
@@ -175,7 +177,8 @@ def main() -> int:
                 if rolling and st.zupt.lever_arm:
                     r["true_arm_m"] = [round(float(x), 4) for x in true_arm]
                 rows[f"rolling {'on' if rolling else 'off'}, {label}"] = r
-        show(f"sim {route} typical seed {args.seed} {args.sensors}", rows)
+        noise = " noiseless" if args.noiseless else ""
+        show(f"sim {route} typical seed {args.seed} {args.sensors}{noise}", rows)
     if args.json:
         print(json.dumps(out, indent=1))
     return 0
