@@ -166,3 +166,20 @@ def test_on_a_real_walk_the_strides_lengthen() -> None:
     assert on.path_ratio > off.path_ratio + 0.02
     assert on.mean_error_m is not None and off.mean_error_m is not None
     assert on.mean_error_m < off.mean_error_m
+
+
+def test_the_legs_split_cuts_the_turns_out_of_the_straight_legs() -> None:
+    # bench/lever_arm.py --legs: stride k goes from footfall k to k + 1. A leg with wiggles under
+    # the 8° a stride, a U-turn over three strides, a leg with a swerve out and back (turning
+    # strides, 0° in all: still the leg), a 92° turn in one stride, and a last leg.
+    from bench.lever_arm import pieces
+
+    heading_deg = [0, 3, -2, 1, 0, 2, 60, 120, 180, 180, 168, 180, 181, 179, 90, 90, 91, 89]
+    h = np.radians(np.array(heading_deg, dtype=np.float64))
+    ref = np.vstack([[0.0, 0.0], np.cumsum(np.c_[np.cos(h), np.sin(h)] * 1.4, axis=0)])
+    got = [(kind, a, b) for kind, a, b, _ in pieces(ref)]
+    assert got == [
+        ("leg", 0, 5), ("turn", 6, 8), ("leg", 9, 13), ("turn", 14, 14), ("leg", 15, 17)
+    ]  # fmt: skip
+    turned = [round(t) for *_, t in pieces(ref)]
+    assert turned[1] == 178 and turned[3] == -89 and turned[2] == -1
