@@ -162,7 +162,7 @@ def ablation_variants(base: FusionSettings) -> list[tuple[str, FusionSettings | 
     # The thesis's row and the improvements before the rotation-free features: heading-free
     # features, one distance scale, the matcher's own sigma, every match fused at once.
     before = replace(base, map_std_m=0.0, cost_std_m=0.0, relock_matches=1,
-                     relock_confirm_m=0.0, turn_velocity_bias=False,
+                     relock_confirm_m=0.0, turn_velocity_bias=False, track_yaw_rate_m=0.0,
                      matcher=replace(base.matcher, features="heading_free",
                                      scales=(1.0,)))  # fmt: skip
     thesis = replace(before, mts_attitude="foot", map_heading=False, confidence_std=False,
@@ -181,6 +181,7 @@ def ablation_variants(base: FusionSettings) -> list[tuple[str, FusionSettings | 
     relock = replace(honest, relock_matches=2)
     confirm = replace(relock, relock_confirm_m=base.relock_confirm_m)
     turned = replace(confirm, turn_velocity_bias=base.turn_velocity_bias)
+    rate = replace(turned, track_yaw_rate_m=base.track_yaw_rate_m)
     return [
         ("IMU only", None),
         ("IMU + MTS Kalman (thesis: foot attitude)", thesis),
@@ -195,8 +196,9 @@ def ablation_variants(base: FusionSettings) -> list[tuple[str, FusionSettings | 
         ("+ match std + map 0.18 m, 2 m/cost", honest),
         ("+ re-lock on 2 agreeing matches", relock),
         (f"+ re-lock confirmed {base.relock_confirm_m:g} m on", confirm),
-        ("+ velocity bias turned with the walk (defaults)", turned),
-        ("+ snap to the mapped route", replace(turned, snap_to_map_m=0.5)),
+        ("+ velocity bias turned with the walk", turned),
+        ("+ track yaw carried on at its drift rate (defaults)", rate),
+        ("+ snap to the mapped route", replace(rate, snap_to_map_m=0.5)),
         ("defaults, cross-track 1-sigma 0.15 m", replace(base, cross_track_std_m=0.15)),
     ]  # fmt: skip
 

@@ -15,6 +15,7 @@ def test_the_row_marked_defaults_is_the_defaults_and_the_thesis_row_has_no_impro
     assert thesis is not None
     assert thesis.mts_attitude == "foot"
     assert not thesis.turn_velocity_bias
+    assert thesis.track_yaw_rate_m == 0.0
     assert not thesis.prior_match and not thesis.track_scale
 
 

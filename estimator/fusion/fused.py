@@ -154,6 +154,7 @@ class FusedEstimator:
         self._dm = 0.0  # distance fed to the matcher (the IMU's arc times the scale), m
         self._dm_d = math.nan  # IMU arc at the last MTS sample, m
         self._track: deque[tuple[FloatArray, FloatArray, float]] = deque()  # (imu, map, d)
+        self._yaw_fits: deque[tuple[float, float]] = deque()  # track yaw fits: (d_c, yaw rad)
         self._matched_pending = False
         self._relock: deque[tuple[float, float, float]] = deque()  # (d, s_m, direction)
         self._gated: deque[tuple[float, float, float]] = deque()  # gated run: (d, x, y)
@@ -830,7 +831,36 @@ class FusedEstimator:
             return  # the matches disagree with any rotation of the track: leave it
         self._scale = k
         self._track_yaw = ang
+        if st.track_yaw_rate_m > 0.0:
+            self._track_yaw = self._yaw_ahead(ang, float(np.mean([p[2] for p in self._track])), d)
         self._counts["track_heading_updates"] += 1
+
+    def _yaw_ahead(self, yaw: float, d_c: float, d: float) -> float:
+        """The track yaw at IMU arc d from the window's fit ``yaw`` (the mean over the window's
+        matches, so the yaw at their mean arc d_c): the foot IMU's yaw drifts steadily (0.2-0.9
+        °/m on the tuning walks, one sign per walk), which a fit over ``track_heading_m`` lags
+        by its rate times d − d_c (~10 m: 3-10°). The rate ω is the least-squares slope of the
+        fits of the last ``track_yaw_rate_m`` against their d_c (kept within
+        ``max_track_yaw_rate_rad_pm``), and the yaw is carried on to d:
+
+            ψ(d) = ψ_fit + ω (d − d_c)           (ours, not in the thesis: a drift-rate model)
+        """
+        st = self.settings
+        fits = self._yaw_fits
+        if fits:  # unwrapped against the last fit
+            yaw = fits[-1][1] + _wrap(yaw - fits[-1][1])
+        fits.append((d_c, yaw))
+        while fits and fits[0][0] < d_c - st.track_yaw_rate_m:
+            fits.popleft()
+        if fits[-1][0] - fits[0][0] < 0.5 * st.track_yaw_rate_m or len(fits) < 3:
+            return yaw
+        x = np.array([f[0] for f in fits])
+        y = np.array([f[1] for f in fits])
+        x -= x.mean()
+        rate = float(np.sum(x * (y - y.mean())) / max(float(np.sum(x * x)), 1e-9))
+        lim = st.max_track_yaw_rate_rad_pm
+        rate = min(max(rate, -lim), lim)
+        return yaw + rate * (d - d_c)
 
     def _heading_from_map(self, m: Match) -> None:
         """Yaw of the measured horizontal field against the map's over the window (S-gated)."""

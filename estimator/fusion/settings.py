@@ -151,6 +151,24 @@ class FusionSettings:
     (the guidance suite's 18 walks), 30 -> 20 m: mean error 0.59 -> 0.33 m (turn-back walks
     2.28 -> 0.48 m), footfalls over 2 std 4.5 -> 1.2 %, turns guided 53 -> 53 of 58 (15 m: 51),
     walks meeting every bar 15 -> 16 of 18 (15 m: 14)."""
+    track_yaw_rate_m: float = 20.0
+    """Carry the fitted track yaw on at its drift rate (``FusedEstimator._yaw_ahead``): the rate
+    is the slope of the track-yaw fits of the last this much walking against the mean arc of
+    each fit's matches, m; 0: off (the fit's yaw, the mean over its window, is used as it is).
+    The foot IMU's yaw drifts steadily, one sign per walk (tuning walks 7000+: 0.2-0.9 °/m,
+    up to 79° by a cane walk's end), and the fit over ``track_heading_m`` is its mean over the
+    window, ~10 m behind: with the match oracle (bench/fusion_error_budget.py --oracles match)
+    the yaw left after it was on average -4.1/-5.4/+7.6° on the three walks drifting most
+    (R1-t0, R2-t1, R3-t1), -1.1/-2.7/+2.3° with this. On the tuning seeds 7000+
+    (bench/fusion_error_budget.py, fused mean error R1/R2/R3): 0.130/0.129/0.145 ->
+    0.128/0.129/0.143 m (match oracle 0.099/0.103/0.107 -> 0.095/0.101/0.104 m); 12 m
+    0.127/0.129/0.143, 30 m 0.129/0.128/0.143; with ``track_heading_m`` 15 m
+    0.133/0.125/0.146. The sim suite (``lodestone evaluate --suite sim``): 0.1503/0.1584/0.1633
+    -> 0.1486/0.1575/0.1629 m (9 of its 12 walks better, the worst change +0.002 m; IMU only
+    unchanged); tests/test_guidance_fused.py passes."""
+    max_track_yaw_rate_rad_pm: float = 0.03
+    """… that rate kept within ± this, rad/m (0.03: 1.7 °/m; the tuning walks' foot IMUs drift
+    0.2-0.9 °/m)."""
     turn_velocity_bias: bool = True
     """Turn the position filter's learnt velocity bias (Table 2's ḋ_b, floor frame) with the
     walking direction (``FusedEstimator._turn_velocity_bias``): what the matches teach it is

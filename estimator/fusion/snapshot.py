@@ -90,6 +90,7 @@ def snapshot_state(est: FusedEstimator, with_map: bool = True) -> bytes:
     a["f_xy"] = est._f_xy
     a["relock"] = np.array(list(est._relock), dtype=np.float64).reshape(-1, 3)
     a["gated_run"] = np.array(list(est._gated), dtype=np.float64).reshape(-1, 3)
+    a["yaw_fits"] = np.array(list(est._yaw_fits), dtype=np.float64).reshape(-1, 2)
     a["recent_d"] = np.array([r[0] for r in est._recent], dtype=np.float64)
     a["recent_b"] = _stack([r[1] for r in est._recent], (3,))
     a["recent_s"] = np.array([r[2] for r in est._recent], dtype=np.float64)
@@ -191,6 +192,8 @@ def restore_state(
     obj._track = deque((i_.copy(), m_.copy(), float(d)) for i_, m_, d in zip(
         z["track_imu"], z["track_map"], z["track_d"], strict=True))  # fmt: skip
     obj._track_yaw = float(meta["track_yaw"])
+    yf = z["yaw_fits"] if "yaw_fits" in z.files else np.zeros((0, 2))
+    obj._yaw_fits = deque((float(r[0]), float(r[1])) for r in yf)
     obj._bias_heading = float(meta.get("bias_heading", math.nan))
     obj._scale = float(meta.get("scale", 1.0))
     obj._dm = float(meta.get("dm", obj._arc))
