@@ -470,7 +470,8 @@ def _remove_tilt_drift(
     accelerations are rotated again and re-integrated (Eq. 13a). A tilt error ε left in the
     swing leaks ε·a_forward into the vertical: a floor rising by 1–2 cm a stride on the x-io logs
     without this. (``ox``, ``oy``): the horizontal velocity the swing should end with less the
-    one it starts with (the sensor's on the rolling foot), which is no drift.
+    one it starts with (the sensor's on the rolling foot), which is no drift. A mid-swing tilt
+    b of ``max_angle_rad`` or more is not taken out: its drift is left for Eq. 13b.
     """
     ux = 0.0
     uy = 0.0
@@ -1238,6 +1239,13 @@ def process(
                     sw_q[r] = qmul(cz, sw_q[r])
                 q[:] = qmul(cz, q)
         p[:] = tmp_p[j]
+        # The newest row's floor-frame acceleration on its attitude as corrected above (the
+        # tilt correction's c, the straight-walk turn): the next row's trapezoid (Eq. 13a)
+        # starts from it, so the attitudes the poses carry are those the positions integrate.
+        anx, any_, anz = rotate3(q, acc[i, 0], acc[i, 1], acc[i, 2])
+        a_prev[0] = anx
+        a_prev[1] = any_
+        a_prev[2] = anz - g
         if confirmed:
             std = math.sqrt(std0 * std0 + (frac * sc[S_DIST]) ** 2)
             for r in range(j + 1, n_sw):
