@@ -165,7 +165,11 @@ class FusionSettings:
     0.127/0.129/0.143, 30 m 0.129/0.128/0.143; with ``track_heading_m`` 15 m
     0.133/0.125/0.146. The sim suite (``lodestone evaluate --suite sim``): 0.1503/0.1584/0.1633
     -> 0.1486/0.1575/0.1629 m (9 of its 12 walks better, the worst change +0.002 m; IMU only
-    unchanged); tests/test_guidance_fused.py passes."""
+    unchanged); tests/test_guidance_fused.py passes. bench/calibration.py (tuning seeds, the
+    guidance suite's 18 walks, ``--set track_yaw_rate_m=0`` against the default in one tree):
+    the routes' mean error 0.137 -> 0.134 m, flagged 15.5 -> 15.0 %, their worst unflagged
+    error 0.59 -> 0.52 m, RMS error/std 0.46 -> 0.46; turns guided 57 -> 57 of 58, walks
+    meeting every bar 17 -> 17 of 18, no wrong instruction either way."""
     max_track_yaw_rate_rad_pm: float = 0.03
     """… that rate kept within ± this, rad/m (0.03: 1.7 °/m; the tuning walks' foot IMUs drift
     0.2-0.9 °/m)."""
