@@ -24,7 +24,12 @@ the matcher and the position filter, and splits the error against the simulator'
     foot (walking sense) and across it (+: right of the walking direction);
 (e) **by corner** — the same split binned by the true foot's arc past the last corner of the
     route (20-135°; negative: the last 3 m before the next one), with each bin's share of the
-    error sum: what the lag after a turn costs against the straights.
+    error sum: what the lag after a turn costs against the straights;
+(f) **start and end** — the footfalls binned by the true foot's arc from the route's start and
+    to its end (``EDGE_BINS_M``), each bin's mean error, share of the error sum and excess (the
+    drop of the walk's mean error were that bin's footfalls as good as the middle's, the
+    footfalls over ``EDGE_BINS_M[-1]`` from both ends); and the accepted matches whose true place
+    lies in the first / last ``EDGE_BINS_M[-1]`` m: their error's bias and spread, and scale.
 
 Oracles (``--oracles``), each a full re-run with one part made perfect: ``map`` the survey's
 samples placed at their true arc (the same readings, sensor noise and surveyor's sideways
@@ -86,6 +91,8 @@ DIST_BINS_M = (0.0, 0.5, 1.0, 2.0, 4.0, 8.0, math.inf)
 """Bins of the distance walked since the last fused match, m (part c)."""
 CORNER_BINS_M = (-3.0, -1.0, 0.0, 1.0, 2.0, 4.0, 7.0, 12.0, math.inf)
 """Bins of the true foot's arc past the last corner, m (part e; negative: before the next)."""
+EDGE_BINS_M = (0.0, 2.0, 4.0, 8.0, 12.0)
+"""Bins of the true foot's arc from the route's start and to its end, m (part f)."""
 
 
 # --------------------------------------------------------------------------- geometry
@@ -397,6 +404,22 @@ def budget_walk(
         corner_bins.append({"from_m": lo, "to_m": hi, "n": int(sel.sum()),
                             "along": _stats(along[sel]), "across": _stats(across[sel]),
                             "error_sum_m": float(e[sel].sum())})  # fmt: skip
+    # (f) the first and last metres of the route.
+    length = float(geo.arc[-1])
+    edge = EDGE_BINS_M[-1]
+    mid = (s_f > edge) & (s_f < length - edge) & np.isfinite(e)
+    mid_mean = float(e[mid].mean()) if mid.any() else math.nan
+    edge_bins = []
+    for where, arc in (("start", s_f), ("end", length - s_f)):
+        for lo, hi in zip(EDGE_BINS_M[:-1], EDGE_BINS_M[1:], strict=True):
+            sel = (arc >= lo) & (arc < hi) & np.isfinite(e)
+            excess = float(np.sum(e[sel] - mid_mean)) / e.shape[0]
+            edge_bins.append({"where": where, "from_m": lo, "to_m": hi, "n": int(sel.sum()),
+                              "error_sum_m": float(e[sel].sum()), "excess_m": excess})  # fmt: skip
+    s_acc = np.array([s for _, _, s in acc])
+    at_start = s_acc < edge if acc else np.zeros(0, dtype=bool)
+    at_end = s_acc > length - edge if acc else np.zeros(0, dtype=bool)
+    scales = np.array([m.scale for _, m, _ in acc])
     first = np.zeros(e.shape, dtype=bool)
     if ft.size:
         kk = np.searchsorted(t_ff, ft, side="right")  # the first footfall after each fusion
@@ -418,6 +441,12 @@ def budget_walk(
         "z_across": _stats(z_across),
         "since_bins": bins,
         "corner_bins": corner_bins,
+        "edge_bins": edge_bins,
+        "middle_mean_error_m": mid_mean,
+        "error_sum_m": float(e[np.isfinite(e)].sum()),
+        "match_start": _stats(m_err[at_start] if acc else m_err),
+        "match_end": _stats(m_err[at_end] if acc else m_err),
+        "scale_start": _stats(scales[at_start] if acc else scales),
         "after_fusion_mean_error_m": float(e[first].mean()) if first.any() else math.nan,
         "scale_mean": float(np.mean([m.scale for _, m, _ in acc])) if acc else math.nan,
     }
@@ -503,7 +532,7 @@ def run_budget(
             }  # fmt: skip
             for key in ("along", "across", "true_right_of_line", "est_right_of_line", "match",
                         "match_minus_map", "match_straight", "match_corner", "z_along",
-                        "z_across"):  # fmt: skip
+                        "z_across", "match_start", "match_end", "scale_start"):  # fmt: skip
                 agg[key] = _mean_stats([p[key] for p in per])
             bins = []
             for j, bn in enumerate(per[0]["since_bins"]):
@@ -525,6 +554,17 @@ def run_budget(
                               "mean_error_m": esum / n if n else math.nan,
                               "error_share": esum / total if total > 0 else math.nan})  # fmt: skip
             agg["corner_bins"] = cbins
+            esum = sum(p["error_sum_m"] for p in per)
+            agg["middle_mean_error_m"] = float(np.nanmean([p["middle_mean_error_m"] for p in per]))
+            agg["edge_bins"] = [
+                {**{k: eb[k] for k in ("where", "from_m", "to_m")},
+                 "n": sum(p["edge_bins"][j]["n"] for p in per),
+                 "mean_error_m": sum(p["edge_bins"][j]["error_sum_m"] for p in per)
+                 / max(sum(p["edge_bins"][j]["n"] for p in per), 1),
+                 "error_share": sum(p["edge_bins"][j]["error_sum_m"] for p in per) / esum,
+                 "excess_m": float(np.mean([p["edge_bins"][j]["excess_m"] for p in per]))}
+                for j, eb in enumerate(per[0]["edge_bins"])
+            ]  # fmt: skip
             r[oracle] = agg
         out["routes"][route] = r
     return out
@@ -587,6 +627,18 @@ def format_budget(r: dict[str, Any]) -> str:
                              f"{cb['error_share']:.3f}) along bias {_f(al['bias'])} rms "
                              f"{al['rms']:.3f} across bias {_f(ac['bias'])} rms "
                              f"{ac['rms']:.3f}")  # fmt: skip
+            if "edge_bins" in o:
+                cells = " ".join(f"{eb['where']} {eb['from_m']:g}-{eb['to_m']:g}: "
+                                 f"{eb['mean_error_m']:.3f} ({eb['error_share']:.3f}, "
+                                 f"{eb['excess_m']:+.4f})" for eb in o["edge_bins"])  # fmt: skip
+                lines.append(f"  (f) {oracle:8s} error by m from the start / to the end: mean "
+                             f"(share of the sum, excess on the walk's mean): {cells}; middle "
+                             f"{o['middle_mean_error_m']:.3f}")  # fmt: skip
+                a, z, k = o["match_start"], o["match_end"], o["scale_start"]
+                lines.append(f"  (f) {oracle:8s} matches in the first {EDGE_BINS_M[-1]:g} m: n "
+                             f"{a['n']} bias {_f(a['bias'])} std {a['std']:.3f}, scale mean "
+                             f"{k['bias']:.3f}; in the last: n {z['n']} bias {_f(z['bias'])} "
+                             f"std {z['std']:.3f}")  # fmt: skip
     return "\n".join(lines)
 
 

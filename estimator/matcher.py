@@ -135,6 +135,16 @@ class MatcherSettings:
     The field pins the window's middle best, so a scale k wrong by δ moves the fitted end by
     about δ · ``window_m`` / 2, and on a straight corridor the fit's pick of k (among scales
     0.03 apart) is noisier than the distance it corrects. 0: the best scale alone."""
+    offset_free_matches: int = 15
+    """With a prior and a rigid window (``band_m`` 0): until the device's offset has learnt
+    from this many matches (``offset_gain``), each place's cost is taken with the window's own
+    mean residual removed, per channel (the offset that place would imply, ``_rigid``), so
+    the field's shape along the window places it, not its level. The first windows of a walk
+    are matched before anything is learnt: a device ~1 µT off the map then fits best where
+    the map's |B| is ~1 µT nearer its own, sliding the fit along the map's slope (on the
+    tuning walks 7000+ the matches in the first 12 m of R1 sat 0.45 m behind, 0.16 m with
+    this). 15 matches at ``offset_gain`` 0.2 learn 96 % of an offset (1 − 0.8¹⁵). 0, or
+    ``offset_gain`` 0 (no offset learnt): off."""
     respect_segments: bool = False
     """Treat the map's segments (``MagneticMap.segment``: stretches of a survey joined end to
     end, not adjoining in space) as separate: no alignment crosses from one to the next, and a
@@ -221,6 +231,7 @@ class MapMatcher:
         self._prior: tuple[list[tuple[float, int]], float, Track | None] | None = None
         if not hasattr(self, "_offset"):
             self._offset = np.zeros(self._channels)  # survives a reset: it is the device's
+            self._offset_n = 0  # matches the offset has learnt from (``offset_free_matches``)
 
     @property
     def feature_offset(self) -> FloatArray:
@@ -547,6 +558,8 @@ class MapMatcher:
             if place is not None and self._warp is not None:
                 walked = self._map_arc_back(walked, *place, warp)
             _, q = resample_by_distance(d + walked, f, sp)
+            if not out:  # every query as long as the first (a kept walk under window_m)
+                n = min(n, q.shape[0])
             if not out or q.shape[0] >= n:
                 out.append((k, q[-n:] if q.shape[0] > 1 else q))
         return out
@@ -565,6 +578,7 @@ class MapMatcher:
         m, res = best
         if res is not None:
             self._offset = self._offset + self.settings.offset_gain * res
+            self._offset_n += 1
         if m.accepted:
             self._last = m
         return m
@@ -598,9 +612,16 @@ class MapMatcher:
         if hi - lo < n:
             return self._refused(d, pred, direction, "prior: the window runs off the map"), None
         fits = []
+        # The offset not learnt yet: each place's own (``offset_free_matches``).
+        own_offset = (st.band_m == 0.0 and st.offset_gain > 0.0
+                      and self._offset_n < st.offset_free_matches)  # fmt: skip
         for k, qk in queries:  # the distance scale that fits best (``scales``)
             qq = (qk - self._offset) if direction > 0 else (qk - self._offset)[::-1]
-            fits.append((self._align(qq, (lo, hi), int(round(st.exclusion_m / sp))), k, qq))
+            if own_offset:
+                fit = self._rigid(qq, (lo, hi), demean=True)
+            else:
+                fit = self._align(qq, (lo, hi), int(round(st.exclusion_m / sp)))
+            fits.append((fit, k, qq))
         r, scale, qq = min(fits, key=lambda t: t[0].cost)
         prof = r.profile
         place = np.arange(lo, hi, dtype=np.float64) - off  # walker's index for each end b
@@ -648,6 +669,27 @@ class MapMatcher:
             reason=reason, std_m=math.sqrt(r2) * sp, scale=scale,
         )  # fmt: skip
         return m, res
+
+    def _rigid(self, q: FloatArray, window: tuple[int, int], demean: bool) -> DtwMatch:
+        """The rigid alignment (``band_m`` 0) of the query q (N, K) within ``window``: its cost
+        profile D(b) = Σ_n |r_n − r̄(b)|²_w over the ends b, r_n = q_n − y_{b−N+1+n} (y the
+        normalised map), r̄(b) the window's mean residual at b when ``demean``
+        (``offset_free_matches``), else 0 (then D is ``_align``'s). ``cost_outside`` is not
+        computed (inf): a match with a prior needs only the profile."""
+        lo, hi = max(0, window[0]), min(len(self._ref), window[1])
+        n = q.shape[0]
+        prof = np.full(max(hi - lo, 0), math.inf)
+        if hi - lo >= n:
+            win = np.lib.stride_tricks.sliding_window_view(self._ref[lo:hi], n, axis=0)
+            r = q.T[None, :, :] - win  # (ends, K, N)
+            if demean:
+                r = r - r.mean(axis=2, keepdims=True)
+            prof[n - 1 :] = np.einsum("ekn,ekn,k->e", r, r, self._weights)
+        if not np.any(np.isfinite(prof)):
+            return DtwMatch(math.inf, -1, -1, math.inf, lo, hi, n, prof)
+        end = int(np.argmin(prof))
+        return DtwMatch(float(prof[end]), end - (n - 1) + lo, end + lo, math.inf, lo, hi, n,
+                        prof)  # fmt: skip
 
     def _scale_marginal(
         self, fits: list[tuple[FloatArray, float]], dmin: float, cl: float

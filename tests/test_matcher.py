@@ -214,6 +214,89 @@ def test_a_device_offset_is_learnt_under_a_confident_prior() -> None:
     np.testing.assert_array_equal(off.feature_offset, np.zeros(3))
 
 
+def _ramp_map_and_walk(offset_ut: float):  # type: ignore[no-untyped-def]
+    """A corridor whose B_z climbs 0.5 µT/m with a bump and a dip on it (x 0-40 m), and a walk
+    along it (x 2-30 m) whose device reads B_z ``offset_ut`` above the map."""
+
+    def field(x: np.ndarray) -> np.ndarray:
+        bz = (40.0 + 0.5 * x + 3.0 * np.exp(-0.5 * ((x - 14.0) / 0.8) ** 2)
+              - 2.0 * np.exp(-0.5 * ((x - 22.0) / 1.0) ** 2))  # fmt: skip
+        return np.column_stack([np.full_like(x, 20.0), np.full_like(x, 5.0), bz])
+
+    x = np.arange(0.0, 40.0 + 1e-9, 0.05)
+    pos = np.column_stack([x, np.zeros_like(x), np.ones_like(x)])
+    mmap = build_map(pos, field(x), np.tile(qabout_z(0.0), (x.size, 1)), None, spacing_m=0.1)
+    xw = np.arange(2.0, 30.0, 0.11)
+    return mmap, xw, oriented_features(field(xw) + np.array([0.0, 0.0, offset_ut]))
+
+
+def _prior_matches(settings: MatcherSettings, offset_ut: float) -> list[tuple[float, Match]]:
+    """(true map arc, match) of every prior match of ``_ramp_map_and_walk``'s walk, the prior
+    at the truth, 1 m."""
+    mmap, xw, feats = _ramp_map_and_walk(offset_ut)
+    m = MapMatcher(settings, mmap)
+    out = []
+    for i, x in enumerate(xw):
+        d = float(x - xw[0])
+        s_true = float(x - mmap.position_m[0, 0])
+        if m.due(d):
+            m.set_prior(s_true / mmap.spacing_m, 1, 1.0)
+        got = m.update(d, feats[i])
+        if got is not None:
+            out.append((s_true, got))
+    return out
+
+
+def test_an_unlearnt_device_offset_does_not_slide_the_first_matches_along_a_slope() -> None:
+    """A device 1 µT off the map on a field that climbs 0.5 µT/m: before the offset is learnt
+    the rigid fit would slide 2 m along the slope to meet the level (at a sigma of 0.2 m);
+    with each place's own offset removed (``offset_free_matches``) the shape places every
+    accepted match within its sigma, and the offset is still learnt."""
+    rigid = MatcherSettings(window_m=8.0, min_window_m=8.0, band_m=0.0)
+    assert rigid.offset_free_matches > 0
+    got = _prior_matches(rigid, 1.0)
+    acc = [(s, m) for s, m in got if m.accepted]
+    assert len(acc) >= 0.8 * len(got)
+    for s, m in acc:
+        assert abs(m.s_m - s) <= max(1.5 * m.std_m, 0.05), (s, m.s_m, m.std_m)
+    assert max(abs(m.s_m - s) for s, m in acc[-10:]) < 0.05
+    # A window on the slope alone says nothing of its place once its level is free: refused.
+    assert all(not m.accepted for s, m in got if s < 12.0 - 0.5)
+    # The level kept (as before): the first matches metres off at a sigma of 0.2 m.
+    level = _prior_matches(replace(rigid, offset_free_matches=0), 1.0)
+    worst = max(level, key=lambda t: abs(t[1].s_m - t[0]))
+    assert worst[1].accepted and worst[1].s_m - worst[0] > 1.5 and worst[1].std_m < 0.3
+    # No offset: the same places either way, to a few cm.
+    for (s, a), (_, b) in zip(_prior_matches(rigid, 0.0)[6:],
+                              _prior_matches(replace(rigid, offset_free_matches=0), 0.0)[6:],
+                              strict=True):  # fmt: skip
+        assert abs(a.s_m - s) < 0.05 and abs(b.s_m - s) < 0.05
+
+
+def test_the_rigid_profile_is_the_banded_dtws_at_band_0() -> None:
+    """``MapMatcher._rigid`` without the mean removed is ``banded_subsequence_dtw``'s band-0
+    profile (the matcher's ``_align``), and with it, the same profile of each window's
+    residual less its mean (brute force, per end)."""
+    mmap = _map(with_g=False)
+    m = MapMatcher(MatcherSettings(band_m=0.0), mmap)
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        n = int(rng.integers(5, 60))
+        lo = int(rng.integers(0, len(mmap) - n - 1))
+        hi = int(rng.integers(lo + n, min(len(mmap), lo + n + 150) + 1))
+        a = int(rng.integers(lo, hi - n + 1))
+        q = m._ref[a : a + n] + rng.normal(scale=0.3, size=(n, 3)) + rng.normal(size=3)
+        plain, own = m._rigid(q, (lo, hi), demean=False), m._rigid(q, (lo, hi), demean=True)
+        ref = m._align(q, (lo, hi), 20)
+        np.testing.assert_allclose(plain.profile, ref.profile, rtol=1e-9, atol=1e-9)
+        assert (plain.start, plain.end) == (ref.start, ref.end)
+        for b in range(lo + n - 1, hi):
+            r = q - m._ref[b - n + 1 : b + 1]
+            r = r - r.mean(axis=0)
+            assert own.profile[b - lo] == pytest.approx(float(np.sum(r * r @ m._weights)))
+        assert np.all(np.isinf(own.profile[: n - 1]))
+
+
 def test_matcher_input_errors() -> None:
     mmap = _map(with_g=False)
     m = MapMatcher(MatcherSettings(), mmap)

@@ -51,7 +51,7 @@ def snapshot_state(est: FusedEstimator, with_map: bool = True) -> bytes:
         "filter": None if est.filter is None else asdict(est.filter.settings),
         "matches_text": [[m.search, m.reason] for m in est.matches],
         "matcher": None if mt is None else {
-            "next_match_m": mt._next_match_m,
+            "next_match_m": mt._next_match_m, "offset_n": mt._offset_n,
             "last": None if mt._last is None else _match_to_json(mt._last),
         },
     }  # fmt: skip
@@ -214,6 +214,7 @@ def restore_state(
         if "matcher_offset" in z.files:
             obj.matcher._offset = z["matcher_offset"].copy()
         obj.matcher._next_match_m = float(mm["next_match_m"])
+        obj.matcher._offset_n = int(mm.get("offset_n", 0))
         obj.matcher._last = None if mm["last"] is None else _match_from_json(mm["last"])
     return obj
 
