@@ -164,7 +164,7 @@ def ablation_variants(base: FusionSettings) -> list[tuple[str, FusionSettings | 
     before = replace(base, map_std_m=0.0, cost_std_m=0.0, relock_matches=1,
                      relock_confirm_m=0.0, turn_velocity_bias=False, track_yaw_rate_m=0.0,
                      matcher=replace(base.matcher, features="heading_free",
-                                     scales=(1.0,)))  # fmt: skip
+                                     scales=(1.0,), offset_free_matches=0))  # fmt: skip
     thesis = replace(before, mts_attitude="foot", map_heading=False, confidence_std=False,
                      innovation_gate_sigma=math.inf, prior_match=False, track_scale=False,
                      foot_lateral_m=0.0)  # fmt: skip
@@ -182,6 +182,8 @@ def ablation_variants(base: FusionSettings) -> list[tuple[str, FusionSettings | 
     confirm = replace(relock, relock_confirm_m=base.relock_confirm_m)
     turned = replace(confirm, turn_velocity_bias=base.turn_velocity_bias)
     rate = replace(turned, track_yaw_rate_m=base.track_yaw_rate_m)
+    shape = replace(rate, matcher=replace(
+        rate.matcher, offset_free_matches=base.matcher.offset_free_matches))
     return [
         ("IMU only", None),
         ("IMU + MTS Kalman (thesis: foot attitude)", thesis),
@@ -197,8 +199,10 @@ def ablation_variants(base: FusionSettings) -> list[tuple[str, FusionSettings | 
         ("+ re-lock on 2 agreeing matches", relock),
         (f"+ re-lock confirmed {base.relock_confirm_m:g} m on", confirm),
         ("+ velocity bias turned with the walk", turned),
-        ("+ track yaw carried on at its drift rate (defaults)", rate),
-        ("+ snap to the mapped route", replace(rate, snap_to_map_m=0.5)),
+        ("+ track yaw carried on at its drift rate", rate),
+        (f"+ field's shape, not level, for {base.matcher.offset_free_matches} matches (defaults)",
+         shape),
+        ("+ snap to the mapped route", replace(shape, snap_to_map_m=0.5)),
         ("defaults, cross-track 1-sigma 0.15 m", replace(base, cross_track_std_m=0.15)),
     ]  # fmt: skip
 

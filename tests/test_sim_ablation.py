@@ -17,6 +17,8 @@ def test_the_row_marked_defaults_is_the_defaults_and_the_thesis_row_has_no_impro
     assert not thesis.turn_velocity_bias
     assert thesis.track_yaw_rate_m == 0.0
     assert not thesis.prior_match and not thesis.track_scale
+    assert thesis.track_yaw_rate_m == 0.0
+    assert thesis.matcher.offset_free_matches == 0
 
 
 def test_the_ablation_table_keeps_its_columns_whatever_a_label_is_long() -> None:
