@@ -29,7 +29,12 @@ the matcher and the position filter, and splits the error against the simulator'
     to its end (``EDGE_BINS_M``), each bin's mean error, share of the error sum and excess (the
     drop of the walk's mean error were that bin's footfalls as good as the middle's, the
     footfalls over ``EDGE_BINS_M[-1]`` from both ends); and the accepted matches whose true place
-    lies in the first / last ``EDGE_BINS_M[-1]`` m: their error's bias and spread, and scale.
+    lies in the first / last ``EDGE_BINS_M[-1]`` m: their error's bias and spread, and scale;
+(g) **matches by corner** — the accepted matches binned by their true place's arc past the last
+    corner of the route (``MATCH_CORNER_BINS_M``; the MTS's arc, so 0-1 m is the window's end
+    just past the bisector, where the map's place jumps ahead), each bin's match error (as in
+    b) and the along-route error of the foot fused from it (as z in b), to see where over a
+    corner the matches sit behind and whether the fusion's conversion to the foot carries it.
 
 Oracles (``--oracles``), each a full re-run with one part made perfect: ``map`` the survey's
 samples placed at their true arc (the same readings, sensor noise and surveyor's sideways
@@ -93,6 +98,9 @@ CORNER_BINS_M = (-3.0, -1.0, 0.0, 1.0, 2.0, 4.0, 7.0, 12.0, math.inf)
 """Bins of the true foot's arc past the last corner, m (part e; negative: before the next)."""
 EDGE_BINS_M = (0.0, 2.0, 4.0, 8.0, 12.0)
 """Bins of the true foot's arc from the route's start and to its end, m (part f)."""
+MATCH_CORNER_BINS_M = (-1.0, 0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0)
+"""Bins of an accepted match's true MTS arc past the last corner, m (part g; -1..0: just before
+the next); matches past every bin count as straight."""
 
 
 # --------------------------------------------------------------------------- geometry
@@ -378,6 +386,28 @@ def budget_walk(
     else:
         ft = np.zeros(0)
         z_along = z_across = np.zeros(0)
+    # (g) the accepted matches by their true place past the last corner, and the foot fused
+    # from each (z along the route, by the match's record index).
+    z_of = {int(f[2]): float(za) for f, za in zip(probe.fused, z_along, strict=True)}
+    acc_i = [i for i, (_, m, _) in enumerate(probe.matches) if m.accepted]
+    z_acc = np.array([z_of.get(i, math.nan) for i in acc_i])
+    s_acc_g = np.array([s for _, _, s in acc])
+    if va.size and s_acc_g.size:
+        rel_g = s_acc_g[:, None] - va[None]
+        rel_g = np.where((rel_g >= MATCH_CORNER_BINS_M[0]) & (rel_g < MATCH_CORNER_BINS_M[-1]),
+                         rel_g, np.inf).min(axis=1)  # fmt: skip
+    else:
+        rel_g = np.full(s_acc_g.shape, np.inf)
+    match_corner_bins = []
+    for lo_g, hi_g in zip(MATCH_CORNER_BINS_M[:-1], MATCH_CORNER_BINS_M[1:], strict=True):
+        sel = (rel_g >= lo_g) & (rel_g < hi_g)
+        match_corner_bins.append({"from_m": lo_g, "to_m": hi_g,
+                                  "match": _stats(m_err[sel] if acc else m_err),
+                                  "z_along": _stats(z_acc[sel] if acc else z_acc)})  # fmt: skip
+    straight_g = ~np.isfinite(rel_g)
+    match_corner_bins.append({"from_m": None, "to_m": None,  # straight: past every bin
+                              "match": _stats(m_err[straight_g] if acc else m_err),
+                              "z_along": _stats(z_acc[straight_g] if acc else z_acc)})  # fmt: skip
     # (c) error against the distance walked since the last fused match (true foot arc).
     t_ff = tr.footfall_t_s
     k = np.searchsorted(ft, t_ff, side="right") - 1
@@ -449,6 +479,7 @@ def budget_walk(
         "scale_start": _stats(scales[at_start] if acc else scales),
         "after_fusion_mean_error_m": float(e[first].mean()) if first.any() else math.nan,
         "scale_mean": float(np.mean([m.scale for _, m, _ in acc])) if acc else math.nan,
+        "match_corner_bins": match_corner_bins,
     }
 
 
@@ -554,6 +585,12 @@ def run_budget(
                               "mean_error_m": esum / n if n else math.nan,
                               "error_share": esum / total if total > 0 else math.nan})  # fmt: skip
             agg["corner_bins"] = cbins
+            agg["match_corner_bins"] = [
+                {"from_m": mb["from_m"], "to_m": mb["to_m"],
+                 "match": _mean_stats([p["match_corner_bins"][j]["match"] for p in per]),
+                 "z_along": _mean_stats([p["match_corner_bins"][j]["z_along"] for p in per])}
+                for j, mb in enumerate(per[0]["match_corner_bins"])
+            ]  # fmt: skip
             esum = sum(p["error_sum_m"] for p in per)
             agg["middle_mean_error_m"] = float(np.nanmean([p["middle_mean_error_m"] for p in per]))
             agg["edge_bins"] = [
@@ -627,6 +664,15 @@ def format_budget(r: dict[str, Any]) -> str:
                              f"{cb['error_share']:.3f}) along bias {_f(al['bias'])} rms "
                              f"{al['rms']:.3f} across bias {_f(ac['bias'])} rms "
                              f"{ac['rms']:.3f}")  # fmt: skip
+            if "match_corner_bins" in o:
+                cells = " ".join(
+                    ("straight" if mb["from_m"] is None else
+                     f"{mb['from_m']:g}..{mb['to_m']:g}") + f": n {mb['match']['n']} "
+                    f"{_f(mb['match']['bias'])} (z {_f(mb['z_along']['bias'])})"
+                    for mb in o["match_corner_bins"]
+                )  # fmt: skip
+                lines.append(f"  (g) {oracle:8s} matches by m past a corner: bias (of the "
+                             f"foot fused from them, along): {cells}")  # fmt: skip
             if "edge_bins" in o:
                 cells = " ".join(f"{eb['where']} {eb['from_m']:g}-{eb['to_m']:g}: "
                                  f"{eb['mean_error_m']:.3f} ({eb['error_share']:.3f}, "
