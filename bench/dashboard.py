@@ -5,6 +5,7 @@ logged-in caregiver browsers, each following one of its walkers, against one ser
     .venv/bin/python bench/dashboard.py --write-docs docs/benchmarks.md
     .venv/bin/python bench/dashboard.py --readers-only   # the server's share: no browsers
     .venv/bin/python bench/dashboard.py --trace /tmp/dash-trace   # DevTools traces
+    .venv/bin/python bench/dashboard.py --software-fps 0,4   # software WebGL uncapped, then at 4/s
 
 The server (uvicorn, SQLite, the in-process live bus, the dashboard) runs in another process;
 the devices (``app.device_client.DeviceClient``, as bench/ingest.py streams them: 200 Hz,
@@ -805,6 +806,12 @@ def main(argv: list[str] | None = None) -> int:
         "--frame-hz (default: the server's own)",
     )
     ap.add_argument(
+        "--software-fps",
+        default="",
+        help="the software-WebGL frame cap per run, comma-separated, paired with "
+        "--frame-hz (0: no cap; default: the page's own, web/page_scripts.py)",
+    )
+    ap.add_argument(
         "--readers-only",
         action="store_true",
         help="the caregivers as protocol-level readers (websocket clients, each "
@@ -825,9 +832,12 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit("--browsers must be at least 1 and at most --walkers")
     hz = [x for x in args.frame_hz.split(",") if x]
     step = [x for x in args.trail_step_m.split(",") if x]
-    n = max(len(hz), len(step), 1)
-    if (hz and len(hz) != n) or (step and len(step) != n):
-        raise SystemExit("--frame-hz and --trail-step-m need as many values as each other")
+    fps = [x for x in args.software_fps.split(",") if x]
+    n = max(len(hz), len(step), len(fps), 1)
+    if any(v and len(v) != n for v in (hz, step, fps)):
+        raise SystemExit(
+            "--frame-hz, --trail-step-m and --software-fps need as many values as each other"
+        )
     runs = []
     for i in range(n):
         env = {}
@@ -835,6 +845,8 @@ def main(argv: list[str] | None = None) -> int:
             env["LODESTONE_DASHBOARD_FRAME_HZ"] = str(float(hz[i]))
         if step:
             env["LODESTONE_DASHBOARD_TRAIL_STEP_M"] = str(float(step[i]))
+        if fps:
+            env["LODESTONE_DASHBOARD_SOFTWARE_FPS"] = str(float(fps[i]))
         r = run_bench(
             args.walkers,
             args.browsers,

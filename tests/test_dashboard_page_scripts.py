@@ -14,7 +14,7 @@ import pytest
 from tests.dashboard_support import launched_browser, new_page
 from web.page_scripts import GUI_FIRST_SCRIPT, SOFTWARE_WEBGL_SCRIPT, software_webgl_script
 
-CAP = 2.0  # frames/s (the cap is off by default: web/page_scripts.py)
+CAP = 2.0  # frames/s (a cap other than the default, web/page_scripts.py)
 
 
 @pytest.fixture(scope="module")
@@ -94,6 +94,45 @@ def test_software_webgl_frames_come_at_most_at_the_cap(browser: Any) -> None:
     })""")
     assert not cancelled_ran
     assert 2 * CAP - 1 <= frames <= 2 * CAP + 2
+
+
+def test_a_frame_cancelled_while_it_waits_for_the_cap_never_comes(browser: Any) -> None:
+    # (the cap's cancel once threw "Illegal invocation" for a frame still waiting on its timer
+    # and left it asked for: react-three-fiber's loop, which cancels its next frame when the scene
+    # is idle, then ran twice, and its loops piled up, each drawing the scene every frame)
+    page = _page(browser, software_webgl_script(start_uncapped_s=0.0, max_frames_per_s=CAP))
+    errors: list[str] = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    ran, loops, thrown = page.evaluate("""() => new Promise(done => {
+        let ran = 0, loops = 0, running = false, frames = 0, frame = 0, thrown = null;
+        const cancel = id => {
+            try { cancelAnimationFrame(id); } catch (e) { thrown = String(e); }
+        };
+        // react-three-fiber 9's loop (frameloop "demand"), as viser 1.1.1's page has it
+        function loop() {
+            frame = requestAnimationFrame(loop);
+            running = true; loops += 1;
+            if (frames > 0) frames -= 1;
+            if (frames === 0) { running = false; cancel(frame); }
+        }
+        function invalidate() {
+            frames = 1;
+            if (!running) { running = true; requestAnimationFrame(loop); }
+        }
+        requestAnimationFrame(() => {  // a frame now; the next waits for the cap
+            cancel(requestAnimationFrame(() => { ran += 1; }));
+            const t = setInterval(invalidate, 100);  // the dashboard's 10 updates a second
+            setTimeout(() => {
+                clearInterval(t);
+                setTimeout(() => done([ran, loops, thrown]), 1000);
+            }, 2000);
+        });
+    })""")
+    assert errors == [] and thrown is None
+    assert ran == 0
+    # one loop, one scene update a frame at most: 2 s of invalidations, then the loop's last
+    # frame (without the fix, each cancelled frame came anyway and started another loop)
+    assert loops <= 2 * (2 * CAP + 2)
 
 
 def test_software_webgl_frames_are_not_capped_while_the_page_is_used(browser: Any) -> None:

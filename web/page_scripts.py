@@ -3,9 +3,9 @@
 a frame took 130-340 ms of CPU and the panel's text waited for it (bench/dashboard.py).
 
 - ``SOFTWARE_WEBGL_SCRIPT``: on a software renderer the canvas is made without multisampling
-  (MSAA), which SwiftShader resolves on the CPU at every frame (a frame cap is there but off,
-  ``SOFTWARE_MAX_FRAMES_PER_S``); a real GPU keeps viser's antialiased canvas, so a wall
-  screen with one looks as before.
+  (MSAA), which SwiftShader resolves on the CPU at every frame, and its animation frames come
+  at most ``SOFTWARE_MAX_FRAMES_PER_S`` a second; a real GPU keeps viser's antialiased canvas
+  and its frame rate, so a wall screen with one looks as before.
 - ``GUI_FIRST_SCRIPT``: viser's page applies its queued messages at the next WebGL frame (at
   once only when a batch is GUI-only and nothing is queued before it), so the caregiver's
   walker lines (status, position, "updated" time: DOM, not WebGL) waited for a software frame.
@@ -21,12 +21,36 @@ end-to-end tests (its queue, ``drainMessageQueue`` and render-request state).
 
 from __future__ import annotations
 
-SOFTWARE_MAX_FRAMES_PER_S: float | None = None
-"""WebGL frames a second at most on a software renderer (None: no cap). viser renders on demand
-but, after each update, for 250 ms on end; the dashboard updates at 10 Hz, so a software page
-draws frames back to back and takes all the CPU it is given. Off: in bench/dashboard.py's 5
-browsers a cap of 2 left the pages at 0.1 WebGL frames/s and the marker's scene messages
-queued 6-30 s (cause not found; one browser alone kept to the cap)."""
+import os
+
+
+def _env_cap(name: str, default: float | None) -> float | None:
+    """The cap from the environment (bench/dashboard.py compares values; 0: no cap)."""
+    raw = os.environ.get(name, "")
+    if not raw:
+        return default
+    try:
+        value = float(raw)
+    except ValueError:
+        raise ValueError(f"{name} must be a number, got {raw!r}") from None
+    return value if value > 0 else None
+
+
+SOFTWARE_MAX_FRAMES_PER_S: float | None = _env_cap("LODESTONE_DASHBOARD_SOFTWARE_FPS", 4.0)
+"""WebGL frames a second at most on a software renderer (None: no cap; the environment's
+LODESTONE_DASHBOARD_SOFTWARE_FPS, 0 for none, overrides it). viser renders on demand but, after
+each update, for 250 ms on end; the dashboard updates at 10 Hz, so a software page draws frames
+back to back and takes all the CPU it is given. At 4 a second a walker's marker (1.4 m/s) steps
+0.35 m a frame, under a quarter of its width (1.6 m); the panel's text is not capped.
+
+bench/dashboard.py, 20 walkers and 5 browsers, on a machine shared with other helpers' runs
+(load 3-16), the cap 0/4/2/0/4/2 in turn: the pages drew 1.0-1.3 WebGL frames a second whatever
+the cap (at that load it does not bind), GPU process 178/164/196/158/166/198 ms a frame, scene
+messages (the marker) queued 1.14/0.80/0.83/1.12/0.73/0.96 s (p95, the median page), every page
+within 1 s of the live position (worst 0.61-0.73 s), ingest p99 386/296/277/281/226/290 ms (the
+bar's 100 ms out of reach in all six at that load). The cap was off until its cancel was mended
+(see the script): a cap of 2 had left the pages at 0.1-0.3 counted frames a second, with 20-60
+render loops each, and scene messages queued 6-30 s."""
 
 SOFTWARE_START_UNCAPPED_S = 15.0
 """Seconds after the page loads before the cap applies (viser builds the scene meanwhile)."""
@@ -70,34 +94,49 @@ _SOFTWARE_WEBGL = """<script>
   if (!isSoftware() || @MIN_FRAME_MS@ <= 0) return;
   // At most one animation frame every MIN_FRAME_MS: each frame then applies every message
   // queued since the last (the newest state), and a frame no longer follows another at once.
-  var MIN_FRAME_MS = @MIN_FRAME_MS@, raf = window.requestAnimationFrame.bind(window);
   // Not while someone uses the page (pointer, wheel, keys, and 1 s after): viser's hover and
   // clicks on scene nodes are worked out per frame; nor in the first 15 s, while viser builds
   // the scene (its labels' glyph atlases and fade-in take frames).
-  var caf = window.cancelAnimationFrame.bind(window), last = -Infinity, next = 1, pending = {};
-  var busyUntil = performance.now() + @START_UNCAPPED_MS@, asks = {};
+  var MIN_FRAME_MS = @MIN_FRAME_MS@;
+  var raf = window.requestAnimationFrame.bind(window);
+  var caf = window.cancelAnimationFrame.bind(window);
+  // id -> {timer, cb} while it waits for the cap, {frame} once the browser's frame is asked for
+  var pending = {}, next = 1, last = -Infinity;
+  var busyUntil = performance.now() + @START_UNCAPPED_MS@;
+  function ask(id, cb) {
+    pending[id] = {frame: raf(function (t) {
+      delete pending[id]; last = performance.now(); cb(t); })};
+  }
   window.requestAnimationFrame = function (cb) {
     var id = next++, now = performance.now();
     var wait = now < busyUntil ? 0 : last + MIN_FRAME_MS - now;
-    function ask() {
-      delete asks[id];
-      pending[id] = [caf, raf(function (t) {
-        delete pending[id]; last = performance.now(); cb(t); })];
-    }
-    if (wait > 0) { pending[id] = [clearTimeout, setTimeout(ask, wait)]; asks[id] = ask; }
-    else ask();
+    if (wait > 0) pending[id] = {timer: setTimeout(function () { ask(id, cb); }, wait), cb: cb};
+    else ask(id, cb);
     return id;
+  };
+  // (clearTimeout and the frame's cancel are called bare: as a method of the record, with
+  // `this` the record, chromium refuses them ("Illegal invocation"). A cancel that threw left
+  // the frame asked for; three.js's loop (react-three-fiber, frameloop "demand") had marked
+  // itself stopped just before its cancel, so the next invalidate started a second loop, and
+  // loops piled up (20-60 on a page), each drawing the scene once a frame.)
+  window.cancelAnimationFrame = function (id) {
+    var p = pending[id];
+    if (!p) return;
+    delete pending[id];
+    if (p.timer !== undefined) clearTimeout(p.timer);
+    else caf(p.frame);
   };
   ['pointerdown', 'pointermove', 'pointerup', 'wheel', 'keydown'].forEach(function (e) {
     window.addEventListener(e, function () {
       busyUntil = performance.now() + 1000;
-      Object.keys(asks).forEach(function (id) { clearTimeout(pending[id][1]); asks[id](); });
+      Object.keys(pending).forEach(function (id) {
+        var p = pending[id];
+        if (p.timer === undefined) return;
+        clearTimeout(p.timer);
+        ask(id, p.cb);
+      });
     }, {capture: true, passive: true});
   });
-  window.cancelAnimationFrame = function (id) {
-    var p = pending[id];
-    if (p) { p[0](p[1]); delete pending[id]; }
-  };
 })();
 </script>
 """
