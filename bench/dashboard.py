@@ -77,11 +77,14 @@ CHROMIUM_ARGS = ["--headless=new", "--no-sandbox", "--enable-unsafe-swiftshader"
                  "--disable-component-update", "--disable-sync", "--no-first-run"]  # fmt: skip
 PASSWORD = "bench-dashboard-pw"
 # Counts the tasks in which a page drew with WebGL (a three.js render is one: the animation
-# frame's callbacks), added before the page's own scripts.
+# frame's callbacks), added before the page's own scripts; and the draw calls, so that a frame
+# that renders the scene more than once shows (several render loops at once: web/page_scripts.py).
 COUNT_FRAMES = """(() => {
   window.__frames = 0;
+  window.__draws = 0;
   var marked = false;
   function mark() {
+    window.__draws += 1;
     if (marked) return;
     marked = true; window.__frames += 1;
     setTimeout(function () { marked = false; }, 0);
@@ -569,6 +572,7 @@ def run_bench(walkers: int, browsers: int, seconds: float, settle_s: float = 8.0
                         b.start_tracing(page=page, categories=TRACE_CATEGORIES)
                 cpu0, mcpu0, bcpu0 = _cpu_s(proc.pid), _machine_busy_s(), _chromium_procs()
                 frames0 = [int(page.evaluate("window.__frames")) for page in pages]
+                draws0 = [int(page.evaluate("window.__draws")) for page in pages]
                 for page in pages:
                     page.evaluate("window.__sceneWaits.length = 0")
                 long0 = [float(page.evaluate("performance.now()")) for page in pages]
@@ -604,6 +608,8 @@ def run_bench(walkers: int, browsers: int, seconds: float, settle_s: float = 8.0
                 wall = time.monotonic() - t0
                 frames = [int(page.evaluate("window.__frames")) - f0
                           for page, f0 in zip(pages, frames0, strict=True)]  # fmt: skip
+                draws = [int(page.evaluate("window.__draws")) - d0
+                         for page, d0 in zip(pages, draws0, strict=True)]  # fmt: skip
                 waits = [np.asarray(page.evaluate("window.__sceneWaits"), float) / 1000.0
                          for page in pages]  # fmt: skip
                 longs = [[d / 1000.0 for t, d in page.evaluate("window.__longTasks") if t >= t_0]
@@ -641,6 +647,7 @@ def run_bench(walkers: int, browsers: int, seconds: float, settle_s: float = 8.0
                             **_lag_stats(rs, published), "cpu_percent": cpu_pct,
                             "canvas_px_per_css_px": canvas_px[k],
                             "frames_per_s": round(frames[k] / wall, 1),
+                            "draw_calls_per_frame": round(draws[k] / max(frames[k], 1), 1),
                             **_wait_stats(waits[k]),
                             "long_tasks": len(longs[k]),
                             "long_task_s": round(sum(longs[k]), 2),
@@ -737,6 +744,8 @@ def report_lines(r: dict[str, Any]) -> list[str]:
         if b.get("frames_per_s") is not None:
             cpu += (f"  {b['frames_per_s']:.1f} frames/s, GPU process "
                     f"{b['gpu_cpu_ms_per_frame']} ms each")  # fmt: skip
+            if b.get("draw_calls_per_frame") is not None:
+                cpu += f" ({b['draw_calls_per_frame']:g} draw calls each)"
         if b.get("canvas_px_per_css_px"):
             cpu += f"  canvas {b['canvas_px_per_css_px']:.2f} px/CSS px"
         if b.get("scene_wait_p50_s") is not None:
