@@ -9,6 +9,7 @@ only for the walkers ``maps.repository`` links to this caregiver (app/api/policy
 from __future__ import annotations
 
 import math
+import os
 import threading
 import time
 from typing import TYPE_CHECKING, Any
@@ -39,6 +40,10 @@ STATUS_MARK = {"live": "● LIVE", "stale": "◌ STALE", "offline": "○ OFFLINE
 UNCERTAIN_RGB = (140, 140, 140)  # an uncertain pose's marker: grey and hollow (wireframe)
 HEADING_STEP_RAD = math.radians(2.0)  # the heading line is turned when it moved this much
 FOLLOW_SPAN_M = 20.0  # a followed walker's view: this many metres across
+# Bench-only: scene parts left hidden, comma-separated (plan, edges, nodes, node_labels, markers,
+# sigma, trails, labels, routes), to measure what each costs a software-WebGL frame
+# (bench/dashboard.py: the server inherits its environment). Empty in use.
+OMIT = frozenset(os.environ.get("LODESTONE_DASHBOARD_OMIT", "").split(",")) - {""}
 FOLLOW_SLACK_M = 4.0  # … recentred once the walker is this far from its centre
 
 
@@ -134,14 +139,17 @@ class WalkerGlyph:
         self.label.position = (x, y + self.label_dy, 1.0)
         self.label.text = label
         self.trail.update(trail)  # only what is new is sent (web/trail.py)
-        self.trail.set_visible(True)
-        for h in (self.frame, self.label):
-            h.visible = True
+        self.trail.set_visible("trails" not in OMIT)
+        self.frame.visible = True
+        self.label.visible = "labels" not in OMIT
+        if OMIT:
+            self.body.visible = self.heading.visible = "markers" not in OMIT
+            self.sigma.visible = self.sigma.visible and "sigma" not in OMIT
 
     def set_route(self, route_m: list[list[float]] | None) -> None:
         if route_m:
             self.route.points = polyline_segments([(p[0], p[1]) for p in route_m], z=0.03)
-        self.route.visible = bool(route_m)
+        self.route.visible = bool(route_m) and "routes" not in OMIT
 
     def hide(self) -> None:
         for h in self.handles:
@@ -242,6 +250,11 @@ class CaregiverView:
         with self.client.atomic():
             self.floor_handles = draw_floor(self.client.scene, self.floor, node_labels=True,
                                             px_per_m=ppm)  # fmt: skip
+            for h in self.floor_handles if OMIT else []:
+                part = h.name.rsplit("/", 1)[-1]
+                part = {"label": "node_labels", "plan": "plan", "edges": "edges"}.get(part, "nodes")
+                if part in OMIT:
+                    h.visible = False
         self.versions.clear()
 
     # -- per frame -------------------------------------------------------------------------
