@@ -6,6 +6,7 @@ logged-in caregiver browsers, each following one of its walkers, against one ser
     .venv/bin/python bench/dashboard.py --readers-only   # the server's share: no browsers
     .venv/bin/python bench/dashboard.py --trace /tmp/dash-trace   # DevTools traces
     .venv/bin/python bench/dashboard.py --software-fps 0,4   # software WebGL uncapped, then at 4/s
+    .venv/bin/python bench/dashboard.py --software-fps 4,4 --software-dpr 0,0.5   # canvas px/CSS px
 
 The server (uvicorn, SQLite, the in-process live bus, the dashboard) runs in another process;
 the devices (``app.device_client.DeviceClient``, as bench/ingest.py streams them: 200 Hz,
@@ -821,6 +822,12 @@ def main(argv: list[str] | None = None) -> int:
         "--frame-hz (0: no cap; default: the page's own, web/page_scripts.py)",
     )
     ap.add_argument(
+        "--software-dpr",
+        default="",
+        help="the software-WebGL canvas resolution (px per CSS px) per run, comma-separated, "
+        "paired with --frame-hz (0: viser's own; default: the page's own, web/page_scripts.py)",
+    )
+    ap.add_argument(
         "--readers-only",
         action="store_true",
         help="the caregivers as protocol-level readers (websocket clients, each "
@@ -842,10 +849,12 @@ def main(argv: list[str] | None = None) -> int:
     hz = [x for x in args.frame_hz.split(",") if x]
     step = [x for x in args.trail_step_m.split(",") if x]
     fps = [x for x in args.software_fps.split(",") if x]
-    n = max(len(hz), len(step), len(fps), 1)
-    if any(v and len(v) != n for v in (hz, step, fps)):
+    dpr = [x for x in args.software_dpr.split(",") if x]
+    n = max(len(hz), len(step), len(fps), len(dpr), 1)
+    if any(v and len(v) != n for v in (hz, step, fps, dpr)):
         raise SystemExit(
-            "--frame-hz, --trail-step-m and --software-fps need as many values as each other"
+            "--frame-hz, --trail-step-m, --software-fps and --software-dpr need as many values "
+            "as each other"
         )
     runs = []
     for i in range(n):
@@ -856,6 +865,8 @@ def main(argv: list[str] | None = None) -> int:
             env["LODESTONE_DASHBOARD_TRAIL_STEP_M"] = str(float(step[i]))
         if fps:
             env["LODESTONE_DASHBOARD_SOFTWARE_FPS"] = str(float(fps[i]))
+        if dpr:
+            env["LODESTONE_DASHBOARD_SOFTWARE_DPR"] = str(float(dpr[i]))
         r = run_bench(
             args.walkers,
             args.browsers,

@@ -145,3 +145,27 @@ def test_software_webgl_frames_are_not_capped_while_the_page_is_used(browser: An
         page.mouse.move(100 + 10 * i, 100)
         time.sleep(0.1)
     assert page.evaluate("window.__n") - n0 > 2 * CAP + 4
+
+
+def _at(browser: Any, head: str, url: str) -> Any:
+    """A page at ``url`` (an address with a path and query, which ``set_content`` lacks)."""
+    page = new_page(browser)
+    html = f"<!doctype html><html><head>{head}</head><body></body></html>"
+    page.route("http://lodestone.test/**", lambda route: route.fulfill(
+        body=html, content_type="text/html"))  # fmt: skip
+    page.goto(url)
+    return page
+
+
+def test_software_webgl_canvas_resolution_goes_in_viser_fixed_dpr_parameter(browser: Any) -> None:
+    # viser 1.1.1's page reads fixedDpr from its address once, as it starts (after this script)
+    page = _at(browser, software_webgl_script(canvas_dpr=0.55),
+               "http://lodestone.test/dashboard/?follow=a#top")  # fmt: skip
+    assert page.evaluate("[location.pathname, location.search, location.hash]") == [
+        "/dashboard/", "?follow=a&fixedDpr=0.55", "#top"]  # fmt: skip
+    # one the address already has is kept; none without a resolution (viser's adaptive one)
+    page = _at(browser, software_webgl_script(canvas_dpr=0.55),
+               "http://lodestone.test/dashboard/?fixedDpr=1")  # fmt: skip
+    assert page.evaluate("location.search") == "?fixedDpr=1"
+    page = _at(browser, software_webgl_script(canvas_dpr=None), "http://lodestone.test/dashboard/")
+    assert page.evaluate("location.search") == ""

@@ -52,6 +52,22 @@ bar's 100 ms out of reach in all six at that load). The cap was off until its ca
 (see the script): a cap of 2 had left the pages at 0.1-0.3 counted frames a second, with 20-60
 render loops each, and scene messages queued 6-30 s."""
 
+SOFTWARE_CANVAS_DPR: float | None = _env_cap("LODESTONE_DASHBOARD_SOFTWARE_DPR", None)
+"""The canvas's drawing-buffer pixels per CSS pixel on a software renderer (None: viser's own,
+1 lowered to 0.75 while frames come slowly; the environment's LODESTONE_DASHBOARD_SOFTWARE_DPR,
+0 for viser's own, overrides it). Set through viser's own ``fixedDpr`` page parameter (which
+also stops its adaptive resolution); one the page's address already has is kept.
+
+Off by default. bench/dashboard.py --walkers 20 --browsers 5 --seconds 20, two rounds on a
+machine shared with a CI run (load 4-15), viser's own (the canvas stayed at 1.0) / 0.6 / 0.5 at a
+cap of 4: 1.2|1.3 / 1.8|2.1 / 1.8|2.0 frames/s, GPU process 192|221 / 125|126 / 117|111 ms a
+frame (not a third: most of a frame does not scale with its pixels), the marker's messages
+queued 0.81|0.78 / 0.55|0.47 / 0.54|0.45 s (p95); at a cap of 2: 0.9|1.1 / 1.2|1.4 / 1.3|1.6
+frames/s. The cap bound in none; the browsers took the same CPU (the machine 207-211 % busy of
+its 2 cores in all), so the server got none back and the ingest p99 (246-1082 ms) followed the
+other load. At 0.5-0.6 the glyphs are soft and the page framed the plan smaller, which hid a
+node label ("Room N186") that the full-resolution page shows."""
+
 SOFTWARE_START_UNCAPPED_S = 15.0
 """Seconds after the page loads before the cap applies (viser builds the scene meanwhile)."""
 
@@ -59,12 +75,17 @@ SOFTWARE_START_UNCAPPED_S = 15.0
 def software_webgl_script(
     start_uncapped_s: float = SOFTWARE_START_UNCAPPED_S,
     max_frames_per_s: float | None = SOFTWARE_MAX_FRAMES_PER_S,
+    canvas_dpr: float | None = SOFTWARE_CANVAS_DPR,
 ) -> str:
-    """``SOFTWARE_WEBGL_SCRIPT`` with another start (tests: 0) or cap (None: no cap)."""
+    """``SOFTWARE_WEBGL_SCRIPT`` with another start (tests: 0), cap (None: no cap) or canvas
+    resolution (None: viser's own)."""
     min_frame_ms = round(1000.0 / max_frames_per_s) if max_frames_per_s else 0
     start_ms = round(1000.0 * start_uncapped_s)
-    return _SOFTWARE_WEBGL.replace("@MIN_FRAME_MS@", str(min_frame_ms)).replace(
-        "@START_UNCAPPED_MS@", str(start_ms)
+    dpr = f"{canvas_dpr:g}" if canvas_dpr else "0"
+    return (
+        _SOFTWARE_WEBGL.replace("@MIN_FRAME_MS@", str(min_frame_ms))
+        .replace("@START_UNCAPPED_MS@", str(start_ms))
+        .replace("@CANVAS_DPR@", dpr)
     )
 
 
@@ -91,6 +112,15 @@ _SOFTWARE_WEBGL = """<script>
       attrs = Object.assign({}, attrs || {}, {antialias: false});
     return native.call(this, type, attrs);
   };
+  // A fixed canvas resolution: viser reads its fixedDpr page parameter once, as it starts.
+  var search = new URLSearchParams(window.location.search);
+  if (isSoftware() && @CANVAS_DPR@ > 0 && !search.has('fixedDpr')) {
+    search.set('fixedDpr', '@CANVAS_DPR@');
+    try {
+      history.replaceState(history.state, '', window.location.pathname + '?' + search +
+                           window.location.hash);
+    } catch (e) {}
+  }
   if (!isSoftware() || @MIN_FRAME_MS@ <= 0) return;
   // At most one animation frame every MIN_FRAME_MS: each frame then applies every message
   // queued since the last (the newest state), and a frame no longer follows another at once.
