@@ -36,7 +36,7 @@ def _env_cap(name: str, default: float | None) -> float | None:
     return value if value > 0 else None
 
 
-SOFTWARE_MAX_FRAMES_PER_S: float | None = _env_cap("LODESTONE_DASHBOARD_SOFTWARE_FPS", 4.0)
+SOFTWARE_MAX_FRAMES_PER_S: float | None = _env_cap("LODESTONE_DASHBOARD_SOFTWARE_FPS", None)
 """WebGL frames a second at most on a software renderer (None: no cap; the environment's
 LODESTONE_DASHBOARD_SOFTWARE_FPS, 0 for none, overrides it). viser renders on demand but, after
 each update, for 250 ms on end; the dashboard updates at 10 Hz, so a software page draws frames
@@ -50,7 +50,14 @@ messages (the marker) queued 1.14/0.80/0.83/1.12/0.73/0.96 s (p95, the median pa
 within 1 s of the live position (worst 0.61-0.73 s), ingest p99 386/296/277/281/226/290 ms (the
 bar's 100 ms out of reach in all six at that load). The cap was off until its cancel was mended
 (see the script): a cap of 2 had left the pages at 0.1-0.3 counted frames a second, with 20-60
-render loops each, and scene messages queued 6-30 s."""
+render loops each, and scene messages queued 6-30 s.
+
+Off by default again: with a cap of 4, tests/test_dashboard_surveyor.py failed 2 runs of 2 (load
+about 11; 2 of 2 passed with the cap off, same tree): the surveyor's click on a second node came
+out as a drag of the first ("Moved node #28 ..."), so the node the surveyor selected was moved.
+The pointer lifts the cap, but viser's hover and drag are worked out per frame, and a press can
+be handled before the frame that would have moved the hover off the first node. On a quiet
+machine the cap did not bind either (1.3-1.8 frames/s at 4, ingest p99 228 against 160 ms off)."""
 
 SOFTWARE_CANVAS_DPR: float | None = _env_cap("LODESTONE_DASHBOARD_SOFTWARE_DPR", None)
 """The canvas's drawing-buffer pixels per CSS pixel on a software renderer (None: viser's own,
