@@ -3,9 +3,9 @@
 a frame took 130-340 ms of CPU and the panel's text waited for it (bench/dashboard.py).
 
 - ``SOFTWARE_WEBGL_SCRIPT``: on a software renderer the canvas is made without multisampling
-  (MSAA), which SwiftShader resolves on the CPU at every frame, and its animation frames come
-  at most ``SOFTWARE_MAX_FRAMES_PER_S`` a second; a real GPU keeps viser's antialiased canvas
-  and its frame rate, so a wall screen with one looks as before.
+  (MSAA), which SwiftShader resolves on the CPU at every frame, and its animation frames can
+  be capped (``SOFTWARE_MAX_FRAMES_PER_S``, off by default: see there); a real GPU keeps
+  viser's antialiased canvas and its frame rate, so a wall screen with one looks as before.
 - ``GUI_FIRST_SCRIPT``: viser's page applies its queued messages at the next WebGL frame (at
   once only when a batch is GUI-only and nothing is queued before it), so the caregiver's
   walker lines (status, position, "updated" time: DOM, not WebGL) waited for a software frame.
